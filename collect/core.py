@@ -1,0 +1,251 @@
+"""Sharded, resumable, deterministic collection of passive random-policy episodes.
+
+Episode i of a data set is generated from SeedSequence([seed, i]) alone, and a shard holds a fixed
+range of episodes, so the data do not depend on the number of workers or on interruptions:
+re-running the same command after a kill skips the complete shards and writes the rest.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from collect.dataset import (FORMAT_VERSION, atomic_write_text, clean_temporaries, read_meta, shard_info,
+                             shard_name, write_shard)
+from collect.policies import settings_for
+
+COLLECTOR_VERSION = "1"
+MAX_ATTEMPTS = 20  # an episode that blows up is redrawn (new attempt seed) at most this often
+
+
+@dataclass
+class CollectConfig:
+    """Collect passive random-policy episodes of one task into a data-set folder."""
+
+    task: str = "pointmass-open"
+    """task id (see `python -c 'import sim; print(sim.task_ids())'`)"""
+    n: int = 20000
+    """number of frames to collect (rounded up to whole episodes)"""
+    out: Path | None = None
+    """output folder (default: data/<task>-n<n>-s<seed>)"""
+    seed: int = 0
+    """master seed: episode i uses SeedSequence([seed, i])"""
+    workers: int = 1
+    """worker processes (each runs its own simulator and renderer)"""
+    overwrite: bool = False
+    """delete an existing data set in --out and start again"""
+    episode_length: int | None = None
+    """frames per episode (default: the task's)"""
+    shard_frames: int | None = None
+    """about this many frames per shard (default: the task's collection setting)"""
+    image_size: int = 64
+    """image height and width in pixels"""
+
+
+class CollectError(ValueError):
+    """Bad collection arguments or an output folder that holds different data."""
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in ("numpy", "mujoco", "dm-control", "pybullet", "torch", "plan2vec-bench"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def episode_seeds(seed: int, episode: int, attempt: int = 0) -> tuple[int, int]:
+    """(env seed, policy seed) of an episode attempt, from the master seed only."""
+    ss = np.random.SeedSequence([seed, episode, attempt])
+    a, b = ss.generate_state(2)
+    return int(a), int(b)
+
+
+_ENV_CACHE: dict = {}
+
+
+def _env(task: str, image_size: int):
+    key = (task, image_size)
+    if key not in _ENV_CACHE:  # one simulator + renderer per process, reused across shards
+        import sim
+        _ENV_CACHE[key] = sim.make(task, image_size=image_size)
+    return _ENV_CACHE[key]
+
+
+def rollout(env, policy_factory, seed: int, episode: int, length: int):
+    """One valid episode: (images, states, actions, env seed, invalid attempts)."""
+    for attempt in range(MAX_ATTEMPTS):
+        env_seed, pol_seed = episode_seeds(seed, episode, attempt)
+        obs, info = env.reset(seed=env_seed)
+        policy = policy_factory(env, np.random.default_rng(pol_seed))
+        policy.reset(obs, info)
+        imgs, states, acts = [obs], [info["state"]], []
+        ok = True
+        for _ in range(length - 1):
+            a = np.asarray(policy.act(obs, info), dtype=np.float64)
+            obs, _, terminated, _, info = env.step(a)
+            if terminated or info.get("invalid", False):
+                ok = False
+                break
+            acts.append(a)
+            imgs.append(obs)
+            states.append(info["state"])
+        if ok:
+            acts.append(np.full(env.action_dim, np.nan))
+            return np.stack(imgs), np.stack(states), np.stack(acts), env_seed, attempt
+    raise RuntimeError(f"{env.task_id}: episode {episode} blew up {MAX_ATTEMPTS} times in a row")
+
+
+def collect_shard(root: str, task: str, image_size: int, seed: int, shard: int, episodes: list[int],
+                  length: int) -> tuple[int, int, int]:
+    """Generate and atomically write one shard; returns (shard, frames, invalid episodes)."""
+    env = _env(task, image_size)
+    policy_factory = settings_for(task).policy
+    imgs, states, acts, table, invalid, first = [], [], [], [], 0, 0
+    for ep in episodes:
+        im, st, ac, env_seed, bad = rollout(env, policy_factory, seed, ep, length)
+        imgs.append(im); states.append(st); acts.append(ac)
+        table.append([ep, first, len(im), env_seed])
+        first += len(im)
+        invalid += bad
+    arrays = {"images": np.concatenate(imgs).astype(np.uint8), "states": np.concatenate(states).astype(np.float32),
+              "actions": np.concatenate(acts).astype(np.float32), "episodes": np.asarray(table, dtype=np.int64)}
+    write_shard(Path(root), shard, arrays, extra={"invalid_episodes": invalid})
+    return shard, first, invalid
+
+
+def plan_shards(n_episodes: int, per_shard: int) -> list[list[int]]:
+    return [list(range(s, min(s + per_shard, n_episodes))) for s in range(0, n_episodes, per_shard)]
+
+
+_IDENTITY = ("task", "image_size", "seed", "episode_length", "n_episodes", "episodes_per_shard", "collector_version")
+
+
+def prepare(cfg: CollectConfig, out: Path) -> dict:
+    """Validate arguments and the output folder; return the meta.json contents for this run."""
+    import sim
+    info = sim.task_info(cfg.task)  # raises with the known ids
+    if cfg.n <= 0:
+        raise CollectError(f"--n must be a positive number of frames, got {cfg.n}")
+    if cfg.workers <= 0:
+        raise CollectError(f"--workers must be at least 1, got {cfg.workers}")
+    if cfg.image_size < 16:
+        raise CollectError(f"--image-size must be at least 16, got {cfg.image_size}")
+    env_cls_len = cfg.episode_length
+    if env_cls_len is None:
+        env = sim.make(cfg.task, image_size=cfg.image_size)
+        env_cls_len = env.episode_length
+        dims = (env.state_dim, env.action_dim)
+        env.close()
+    else:
+        env = sim.make(cfg.task, image_size=cfg.image_size)
+        dims = (env.state_dim, env.action_dim)
+        env.close()
+    if env_cls_len < 2:
+        raise CollectError(f"--episode-length must be at least 2 frames, got {env_cls_len}")
+    n_episodes = -(-cfg.n // env_cls_len)
+    shard_frames = cfg.shard_frames or settings_for(cfg.task).shard_frames
+    if shard_frames <= 0:
+        raise CollectError(f"--shard-frames must be positive, got {shard_frames}")
+    per_shard = max(1, shard_frames // env_cls_len)
+    meta = {
+        "format": FORMAT_VERSION, "collector_version": COLLECTOR_VERSION, "task": cfg.task,
+        "task_description": info.description, "image_size": cfg.image_size, "camera": "top-down, whole arena",
+        "seed": cfg.seed, "episode_length": env_cls_len, "n_frames_requested": cfg.n,
+        "n_episodes": n_episodes, "n_frames": n_episodes * env_cls_len, "episodes_per_shard": per_shard,
+        "n_shards": len(plan_shards(n_episodes, per_shard)), "state_dim": dims[0], "action_dim": dims[1],
+        "split": "episode i is validation when i % 10 == 9", "policy": settings_for(cfg.task).policy.__name__,
+        "versions": _versions(), "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "complete": False,
+    }
+    if out.exists() and any(out.iterdir()):
+        if cfg.overwrite:
+            shutil.rmtree(out)
+        elif not (out / "meta.json").exists():
+            raise CollectError(f"{out} exists, is not empty and holds no data set; choose another --out or pass --overwrite")
+        else:
+            old = read_meta(out)
+            diff = [f"{k}: {old.get(k)!r} there, {meta[k]!r} now" for k in _IDENTITY if old.get(k) != meta[k]]
+            if diff:
+                raise CollectError(f"{out} holds a different data set ({'; '.join(diff)}); refusing to mix them. "
+                                   "Use another --out, or --overwrite to start again.")
+            meta["started"] = old.get("started")
+    return meta
+
+
+def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) -> Path:
+    """Run (or resume) a collection; returns the data-set folder."""
+    from tqdm import tqdm
+
+    out = Path(out or cfg.out or f"data/{cfg.task}-n{cfg.n}-s{cfg.seed}")
+    meta = prepare(cfg, out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta.setdefault("started", None)
+    meta["started"] = meta["started"] or time.strftime("%Y-%m-%dT%H:%M:%S")
+    atomic_write_text(out / "meta.json", json.dumps(meta, indent=2))
+    clean_temporaries(out)
+    shards = plan_shards(meta["n_episodes"], meta["episodes_per_shard"])
+    todo, invalid = [], 0
+    for i, eps in enumerate(shards):
+        info = shard_info(out / "shards" / shard_name(i))
+        if info is None:
+            todo.append(i)
+        else:
+            invalid += info.get("invalid_episodes", 0)
+    t0 = time.time()
+    done_frames = (len(shards) - len(todo)) * meta["episodes_per_shard"] * meta["episode_length"]
+    bar = tqdm(total=meta["n_frames"], initial=min(done_frames, meta["n_frames"]), unit="frame",
+               desc=f"collect {cfg.task}", disable=not progress, dynamic_ncols=True)
+    args = lambda i: (str(out), cfg.task, cfg.image_size, cfg.seed, i, shards[i], meta["episode_length"])
+    if cfg.workers == 1 or len(todo) <= 1:
+        for i in todo:
+            _, f, bad = collect_shard(*args(i))
+            invalid += bad
+            bar.update(f)
+    else:
+        # spawn, not fork: a forked GL/EGL or PyBullet context is not safe to reuse in a child
+        with ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn")) as pool:
+            futs = [pool.submit(collect_shard, *args(i)) for i in todo]
+            for fut in as_completed(futs):
+                _, f, bad = fut.result()
+                invalid += bad
+                bar.update(f)
+    bar.close()
+    meta.update(complete=True, invalid_episodes=invalid, finished=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                last_run_seconds=round(time.time() - t0, 2))
+    atomic_write_text(out / "meta.json", json.dumps(meta, indent=2))
+    from collect.figures import write_figures
+    write_figures(out)
+    return out
+
+
+def main_for_task(task_id: str | None, default_out: str | None = None, argv=None) -> Path:
+    """CLI entry of collect/<task>.py. `task_id=None` leaves --task to the user."""
+    import tyro
+
+    import sim
+
+    defaults = CollectConfig(task=task_id or CollectConfig.task)
+    cfg = tyro.cli(CollectConfig, default=defaults, args=argv)
+    if task_id is not None and task_id != "pointmass" and cfg.task != task_id:
+        raise SystemExit(f"error: this script collects {task_id!r}; use collect/{cfg.task.split('-')[0]}.py for {cfg.task!r}")
+    try:
+        out = cfg.out or (Path(default_out) if default_out and task_id else None)
+        path = collect(cfg, out=out)
+    except (CollectError, sim.UnknownTaskError) as e:
+        raise SystemExit(f"error: {e}")
+    print(f"data set: {path}")
+    return path
