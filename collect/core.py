@@ -232,19 +232,20 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
     return out
 
 
-def main_for_task(task_id: str | None, default_out: str | None = None, argv=None) -> Path:
-    """CLI entry of collect/<task>.py. `task_id=None` leaves --task to the user."""
+def main_for_task(task_id: str, default_out: str | None = None, argv=None) -> Path:
+    """CLI entry of collect/<family>.py: `--task` defaults to `task_id` and must be of its family
+    (the part of the id before the first '-', e.g. 'pointmass')."""
     import tyro
 
     import sim
 
-    defaults = CollectConfig(task=task_id or CollectConfig.task)
-    cfg = tyro.cli(CollectConfig, default=defaults, args=argv)
-    if task_id is not None and task_id != "pointmass" and cfg.task != task_id:
-        raise SystemExit(f"error: this script collects {task_id!r}; use collect/{cfg.task.split('-')[0]}.py for {cfg.task!r}")
+    cfg = tyro.cli(CollectConfig, default=CollectConfig(task=task_id), args=argv)
+    family = task_id.split("-")[0]
     try:
-        out = cfg.out or (Path(default_out) if default_out and task_id else None)
-        path = collect(cfg, out=out)
+        if cfg.task.split("-")[0] != family:
+            known = [t for t in sim.task_ids() if t.split("-")[0] == family]
+            raise CollectError(f"this script collects {family} tasks ({', '.join(known)}), not {cfg.task!r}")
+        path = collect(cfg, out=cfg.out or (Path(default_out) if default_out and cfg.task == task_id else None))
     except (CollectError, sim.UnknownTaskError) as e:
         raise SystemExit(f"error: {e}")
     print(f"data set: {path}")

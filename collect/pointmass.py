@@ -2,4 +2,4 @@
 from collect.core import main_for_task
 
 if __name__ == "__main__":
-    main_for_task("pointmass")
+    main_for_task("pointmass-open")

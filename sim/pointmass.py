@@ -133,15 +133,16 @@ class PointMassEnv(Env):
         self._geo_cache: dict[tuple[int, int], np.ndarray] = {}
 
     # ---- geometry -------------------------------------------------------------------------
-    def free_space(self, xy) -> np.ndarray:
-        """True where a mass centred at xy touches no wall and lies in the arena; broadcasts."""
+    def free_space(self, xy, margin: float = 1e-3) -> np.ndarray:
+        """True where a mass centred at xy keeps `margin` (m) from every wall and lies in the arena;
+        broadcasts. A negative margin tolerates the ~0.1 mm penetration of MuJoCo's soft contacts."""
         xy = np.asarray(xy, dtype=np.float64)
         x, y = xy[..., 0], xy[..., 1]
         ok = (np.abs(x) <= ARENA) & (np.abs(y) <= ARENA)
         for w in self.walls:
             dx = np.maximum(np.abs(x - w.cx) - w.hx, 0.0)
             dy = np.maximum(np.abs(y - w.cy) - w.hy, 0.0)
-            ok &= np.hypot(dx, dy) > RADIUS + 1e-3
+            ok &= np.hypot(dx, dy) > RADIUS + margin
         return ok
 
     def sample_free_position(self, rng: np.random.Generator) -> np.ndarray:
