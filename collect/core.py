@@ -104,7 +104,7 @@ def rollout(env, policy_factory, seed: int, episode: int, length: int):
             states.append(info["state"])
         if ok:
             acts.append(np.full(env.action_dim, np.nan))
-            return np.stack(imgs), np.stack(states), np.stack(acts), env_seed, attempt
+            return np.stack(imgs).astype(np.uint8, copy=False), np.stack(states), np.stack(acts), env_seed, attempt
     raise RuntimeError(f"{env.task_id}: episode {episode} blew up {MAX_ATTEMPTS} times in a row")
 
 
@@ -120,8 +120,8 @@ def collect_shard(root: str, task: str, image_size: int, seed: int, shard: int, 
         table.append([ep, first, len(im), env_seed])
         first += len(im)
         invalid += bad
-    arrays = {"images": np.concatenate(imgs).astype(np.uint8), "states": np.concatenate(states).astype(np.float32),
-              "actions": np.concatenate(acts).astype(np.float32), "episodes": np.asarray(table, dtype=np.int64)}
+    arrays = {"images": np.concatenate(imgs), "states": np.concatenate(states, dtype=np.float32),
+              "actions": np.concatenate(acts, dtype=np.float32), "episodes": np.asarray(table, dtype=np.int64)}
     write_shard(Path(root), shard, arrays, extra={"invalid_episodes": invalid})
     return shard, first, invalid
 

@@ -205,7 +205,7 @@ class PointMassEnv(Env):
         mujoco.mj_forward(self.model, data)
 
     def state(self) -> np.ndarray:
-        return np.r_[self.data.qpos, self.data.qvel].astype(np.float64)
+        return np.concatenate([self.data.qpos, self.data.qvel])
 
     def reset(self, seed=None, options=None):
         if seed is not None:
@@ -256,9 +256,7 @@ class PointMassEnv(Env):
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self._renderer.update_scene(data, camera=self._cam, scene_option=self._scene_option)
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        return self._renderer.render().copy()
+        return self._renderer.render()  # a new array each call
 
     def render_state(self, state) -> np.ndarray:
         self._set(self._scratch, state)
