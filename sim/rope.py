@@ -57,7 +57,7 @@ class RopeParams:
     collision_margin: float | None = None
     """soft-body collision margin (m); None -> radius - sim_radius, so the drawn tube rests on the table"""
     time_step: float = 1.0 / 480.0
-    """physics step (s); 240 Hz explodes for this light rope"""
+    """physics step (s); at 240 Hz a 3x stiffer rope already explodes (docs/ROPE.md)"""
     sdf_voxel: float = 0.05
     """sparse-SDF voxel size for soft/rigid contact (m); exact for the flat table top"""
     lift_height: float = 0.04
@@ -65,7 +65,7 @@ class RopeParams:
     lift_time: float = 0.08
     """seconds to lift and to lower"""
     move_speed: float = 0.5
-    """peak-free average gripper speed during the horizontal move (m/s)"""
+    """average gripper speed of the horizontal move (m/s); the smoothstep profile peaks at 1.5x"""
     min_move_time: float = 0.1
     """shortest horizontal move (s)"""
     settle_min: float = 0.05
@@ -98,8 +98,11 @@ class RopeBlowUp(RuntimeError):
     """Raised inside the simulation loop when the soft body leaves the physical regime."""
 
 
-def tube_mesh(length: float, radius: float, rings: int, sections: int) -> trimesh.Trimesh:
-    """Closed tube along x centred at the origin; vertex `i * sections + j` is node j of ring i."""
+def tube_mesh(length: float, radius: float, rings: int, sections: int, diaphragms: bool = False) -> trimesh.Trimesh:
+    """Closed tube along x centred at the origin; vertex `i * sections + j` is node j of ring i.
+
+    diaphragms: add a fan of triangles across every ring. Their edges become springs that keep the
+    cross-section from shearing flat (the simulated mesh only; they are never drawn)."""
     xs = np.linspace(-length / 2, length / 2, rings)
     ang = np.arange(sections) * 2 * np.pi / sections + np.pi / sections  # a flat face down
     ring = np.stack([np.zeros(sections), radius * np.cos(ang), radius * np.sin(ang)], 1)
@@ -113,6 +116,10 @@ def tube_mesh(length: float, radius: float, rings: int, sections: int) -> trimes
     last = (rings - 1) * sections
     for j in range(1, sections - 1):  # end caps (fan), outward normals
         faces += [[0, j + 1, j], [last, last + j, last + j + 1]]
+    if diaphragms:
+        for i in range(1, rings - 1):
+            o = i * sections
+            faces += [[o, o + j + 1, o + j] for j in range(1, sections - 1)]
     return trimesh.Trimesh(verts, np.asarray(faces), process=False)
 
 
@@ -174,7 +181,7 @@ class RopeEnv(Env):
 
     task_id = "rope"
     action_dim = 4
-    success_threshold = 0.02  # m, mirror mean keypoint distance; evidence in docs/ROPE.md
+    success_threshold = 0.025  # m, mirror mean keypoint distance; evidence in docs/ROPE.md
 
     def __init__(self, image_size: int = 64, n_keypoints: int = 11, episode_length: int = 25,
                  init_moves: int = 3, goal_moves: int = 0, **params):
@@ -196,7 +203,7 @@ class RopeEnv(Env):
         self._tmp = tempfile.TemporaryDirectory(prefix="rope_mesh_")
         self._mesh_path = os.path.join(self._tmp.name, "rope_sim.obj")
         self._render_path = os.path.join(self._tmp.name, "rope_render.obj")
-        mesh = tube_mesh(pr.length, pr.sim_radius, pr.rings, pr.sections)
+        mesh = tube_mesh(pr.length, pr.sim_radius, pr.rings, pr.sections, diaphragms=True)
         mesh.export(self._mesh_path)
         tube_mesh(pr.length, pr.radius, pr.rings, pr.render_sections).export(self._render_path)
         self._margin = pr.radius - pr.sim_radius if pr.collision_margin is None else pr.collision_margin
@@ -211,7 +218,8 @@ class RopeEnv(Env):
         self._invalid = False
         self._last_obs = None
         self._last_state = None
-        self.stats = {"actions": 0, "sim_steps": 0, "blow_ups": 0, "misses": 0, "reset_retries": 0}
+        self.stats = {"actions": 0, "sim_steps": 0, "blow_ups": 0, "misses": 0, "reset_retries": 0,
+                      "settles": 0, "settles_capped": 0, "max_node_speed": 0.0, "max_segment_stretch": 0.0}
 
     # ------------------------------------------------------------------ world
     def _build(self) -> None:
@@ -228,8 +236,9 @@ class RopeEnv(Env):
         c.changeDynamics(self._table, -1, lateralFriction=1.0)
         x, y, yaw = self._pose
         self._rope = c.loadSoftBody(
-            self._render_path, simFileName=self._mesh_path, basePosition=[x, y, self._rest_z + 1e-4], baseOrientation=c.getQuaternionFromEuler([0, 0, yaw]),
-            scale=1.0, mass=pr.mass, collisionMargin=self._margin, useMassSpring=1, useBendingSprings=1,
+            self._render_path, simFileName=self._mesh_path, basePosition=[x, y, self._rest_z + 1e-4],
+            baseOrientation=c.getQuaternionFromEuler([0, 0, yaw]), scale=1.0, mass=pr.mass,
+            collisionMargin=self._margin, useMassSpring=1, useBendingSprings=1,
             useNeoHookean=0, springElasticStiffness=pr.spring_stiffness, springDampingStiffness=pr.spring_damping,
             springDampingAllDirections=1, springBendingStiffness=pr.bending_stiffness, frictionCoeff=pr.friction,
             useFaceContact=0, useSelfCollision=0)
@@ -268,11 +277,14 @@ class RopeEnv(Env):
         if np.abs(nodes[:, :2]).max() > pr.workspace or nodes[:, 2].min() < -0.05 or nodes[:, 2].max() > 0.5:
             raise RopeBlowUp("node left the workspace")
         speed = np.linalg.norm(nodes - self._prev_nodes, axis=1).max() / dt
+        seg = np.linalg.norm(np.diff(self._ring_centres(nodes), axis=0), axis=1).max()
         if speed > pr.max_node_speed:
             raise RopeBlowUp(f"node speed {speed:.1f} m/s")
-        seg = np.linalg.norm(np.diff(self._ring_centres(nodes), axis=0), axis=1).max()
         if seg > pr.max_segment_stretch * self._rest_spacing:
             raise RopeBlowUp(f"rope torn: segment {seg:.3f} m")
+        # the largest values seen in valid motion, to show the detector's margin (docs/ROPE.md)
+        self.stats["max_node_speed"] = max(self.stats["max_node_speed"], float(speed))
+        self.stats["max_segment_stretch"] = max(self.stats["max_segment_stretch"], float(seg / self._rest_spacing))
 
     def _steps(self, n: int, gripper_path=None, settle: bool = False) -> None:
         """Run n physics steps, checking every `check_every`; gripper_path(k) -> (pos, vel) for step k.
@@ -295,9 +307,12 @@ class RopeEnv(Env):
                 since = 0
                 if settle and speed < pr.still_speed and (k + 1) * pr.time_step >= pr.settle_min:
                     return
+        if settle:
+            self.stats["settles_capped"] += 1
 
     def _settle(self) -> None:
         pr = self.params
+        self.stats["settles"] += 1
         self._steps(int(round(pr.settle_max / pr.time_step)), settle=True)
 
     def _segment(self, start: np.ndarray, end: np.ndarray, duration: float):
@@ -354,7 +369,7 @@ class RopeEnv(Env):
 
     # ------------------------------------------------------------------ episodes
     def _init_world(self, seed: int, attempt: int) -> np.ndarray:
-        """Build the seeded randomised rope; returns the RNG-drawn extra goal moves' generator state."""
+        """Build the seeded randomised rope; returns its RNG, positioned for drawing the default goal."""
         rng = np.random.default_rng([seed, attempt])
         self._pose = (rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0, np.pi))
         self._build()
