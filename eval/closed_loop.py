@@ -1,0 +1,442 @@
+"""Closed-loop evaluation: reach goal images with a planner over the data set's graph and a servo.
+
+    python eval/closed_loop.py                     # the main job: small end-to-end benchmark on pointmass-open
+    python eval/closed_loop.py --task pointmass-cmaze --data DIR --run RUN --seed 1
+    python eval/closed_loop.py --methods oracle random --servos oracle --no-prepare --data DIR
+
+Each decision step (docs/EVAL.md): localise the current image on the run's graph (local-metric encoder →
+faiss → re-scored by f; the oracle localises by state), pick the next waypoint with the planner
+(`eval.planners`), move toward it for one step with the servo (`eval.servos`), re-plan. Localisation,
+planning and servo time are recorded per decision. Episodes are the fixed set of `eval/episodes/`.
+
+Output, per method and servo:
+    results/<task>/<method>--<servo>--<name>.jsonl          one record per episode
+    results/<task>/<method>--<servo>--<name>.summary.json   means + the config of this evaluation
+    results/<task>/gifs/<method>--<servo>--<name>--ep<k>.gif  the first `gifs` rollouts
+With no arguments the missing pieces are made first: the data set (collect.core.collect), the run
+(python -m plan2vec.train, python -m plan2vec.vae), the inverse model (eval.inverse_model); then the
+table is printed.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: import the repo's packages, not eval/'s files
+    _root = str(Path(__file__).resolve().parents[1])
+    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+    sys.path.insert(0, _root)
+
+import json
+import os
+import shlex
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from eval.common import ROOT, atomic_write_json, code_version, read_jsonl, single_query_threads, write_jsonl
+from eval.inverse_model import InverseModelConfig
+from eval.planners import GOAL, PLANNERS, goal_feature, make_planner
+from eval.scoring import EpisodeTracker, bootstrap_ci, summarise
+from eval.servos import SERVOS, Waypoint, make_servo
+
+LEARNED_METHODS = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae")
+
+
+@dataclass
+class ClosedLoopConfig:
+    """Closed-loop evaluation of planners × servos on a task's fixed evaluation episodes.
+    With no arguments: the main job (pointmass-open; collects and trains what is missing)."""
+
+    task: str = "pointmass-open"
+    """task id"""
+    data: Path | None = None
+    """data-set folder (default: data/<task>-n<frames>-s<data-seed>, collected when missing)"""
+    frames: int = 20000
+    """frames of the default data set"""
+    data_seed: int = 0
+    """collection seed of the default data set"""
+    run: Path | None = None
+    """plan2vec run folder (default: runs/<task>/main-n<frames>-s<seed>, trained when missing)"""
+    seed: int = 0
+    """training seed of the run (plan2vec.train --seed); also seeds the random planner"""
+    name: str | None = None
+    """run name in result file names (default: seed<seed>, plus the run's ablation tag when not default)"""
+    methods: tuple[str, ...] = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random")
+    """planners to evaluate"""
+    servos: tuple[Literal["learned", "oracle"], ...] = ("learned",)
+    """servos to evaluate every method with"""
+    references: tuple[str, ...] = ("oracle--oracle",)
+    """extra method--servo pairs (the oracle/oracle reference checks scoring and episodes)"""
+    episodes: int | None = None
+    """evaluate only the first n episodes of the fixed set (default: all)"""
+    results: Path = Path("results")
+    """results root: results/<task>/<method>--<servo>--<name>.jsonl"""
+    gifs: int = 3
+    """GIFs of the first this many episodes per method and servo (0: none)"""
+    gif_scale: int = 3
+    """GIF upscaling factor"""
+    prepare: bool = True
+    """collect / train whatever is missing (data set, run, VAE, inverse model)"""
+    train_args: str = ""
+    """extra arguments for `python -m plan2vec.train`, one string (e.g. "--vi.updates 1000 --reward gt")"""
+    vae_args: str = ""
+    """extra arguments for `python -m plan2vec.vae`, one string (e.g. "--steps 500")"""
+    inverse_model: Path | None = None
+    """inverse model of the learned servo (default: RUN/inverse_model.pt, trained when missing)"""
+    inverse: InverseModelConfig = field(default_factory=InverseModelConfig)
+    """training settings of the inverse model (when it is missing)"""
+    lookahead: int = 1
+    """graph planners: chain at least this many hops per decision and aim the servo at the last"""
+    min_separation: float = 0.9
+    """chain hops until the waypoint is this far from the current node, in units of a typical one-step
+    move (the median local metric f — ground truth: state distance — over consecutive-frame edges)"""
+    max_hops: int = 8
+    """most hops chained per decision"""
+    interp_step: float = 1.0
+    """plan2vec-interp: waypoint spacing along the latent line, in median latent edge lengths"""
+    dijkstra_weight: Literal["hops", "metric"] = "hops"
+    """dijkstra edge cost: 1 per hop (like the binary reward) or the local metric f"""
+    localise_k: int = 16
+    """localisation: faiss candidates re-scored by the local metric"""
+    overwrite: bool = False
+    """re-evaluate even when a complete result file exists (otherwise it is reused)"""
+    device: str = "auto"
+    """'auto', 'cpu' or 'cuda'"""
+    threads: int = 2
+    """torch CPU threads for training what is missing"""
+    eval_threads: int = 1
+    """torch CPU threads while evaluating (one image per call: more threads only spin)"""
+    progress: bool = True
+    """progress bars"""
+
+
+# ---------------------------------------------------------------------------------------------
+# paths and preparation
+def default_data(cfg: ClosedLoopConfig) -> Path:
+    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{cfg.task}-n{cfg.frames}-s{cfg.data_seed}"
+
+
+def default_run(cfg: ClosedLoopConfig) -> Path:
+    return Path(cfg.run) if cfg.run else ROOT / "runs" / cfg.task / f"main-n{cfg.frames}-s{cfg.seed}"
+
+
+def jobs(cfg: ClosedLoopConfig) -> list[tuple[str, str]]:
+    out = [(m, s) for m in cfg.methods for s in cfg.servos]
+    for r in cfg.references:
+        m, _, s = r.partition("--")
+        if m not in PLANNERS or s not in SERVOS:
+            raise SystemExit(f"error: reference {r!r} is not <method>--<servo> with method in {PLANNERS} "
+                             f"and servo in {SERVOS}")
+        if (m, s) not in out:
+            out.append((m, s))
+    for m, s in out:
+        if m not in PLANNERS:
+            raise SystemExit(f"error: unknown method {m!r}; known: {', '.join(PLANNERS)}")
+    return out
+
+
+def needs_run(cfg: ClosedLoopConfig) -> bool:
+    return any(m in LEARNED_METHODS for m, _ in jobs(cfg))
+
+
+def needs_inverse(cfg: ClosedLoopConfig) -> bool:
+    return any(s == "learned" for _, s in jobs(cfg))
+
+
+def _sh(cmd: list[str], what: str) -> None:
+    print(f"[main job] {what}: {' '.join(cmd)}", flush=True)
+    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"))
+    r = subprocess.run(cmd, cwd=ROOT, env=env)
+    if r.returncode != 0:
+        raise SystemExit(f"error: {what} failed (exit {r.returncode}): {' '.join(cmd)}")
+
+
+def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict]:
+    """Make whatever is missing; returns (data, run or None, inverse model or None, seconds per stage)."""
+    seconds = {}
+    data = default_data(cfg)
+    if not (data / "meta.json").exists() or not json.loads((data / "meta.json").read_text()).get("complete"):
+        if not cfg.prepare:
+            raise SystemExit(f"error: {data}: no complete data set (collect one, or drop --no-prepare)")
+        from collect.core import CollectConfig, collect
+        t = time.time()
+        print(f"[main job] collecting {cfg.frames} frames of {cfg.task} into {data}", flush=True)
+        collect(CollectConfig(task=cfg.task, n=cfg.frames, out=data, seed=cfg.data_seed, workers=2),
+                out=data, progress=cfg.progress)
+        seconds["collect"] = round(time.time() - t, 1)
+    run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None
+    if needs_run(cfg):
+        if not (run / "node_latents.npy").exists():
+            if not cfg.prepare:
+                raise SystemExit(f"error: {run}: no trained run (train it, or drop --no-prepare)")
+            t = time.time()
+            cmd = [sys.executable, "-m", "plan2vec.train", "--data", str(data), "--out", str(run),
+                   "--seed", str(cfg.seed), "--device", cfg.device, "--threads", str(cfg.threads)]
+            if (run / "checkpoint.pt").exists():
+                cmd.append("--resume")
+            if not cfg.progress:
+                cmd.append("--no-progress")
+            _sh(cmd + shlex.split(cfg.train_args), "training plan2vec")
+            seconds["train"] = round(time.time() - t, 1)
+        if "vae" in [m for m, _ in jobs(cfg)] and not (run / "vae.pt").exists():
+            if not cfg.prepare:
+                raise SystemExit(f"error: {run / 'vae.pt'}: missing (python -m plan2vec.vae --data DIR --out RUN)")
+            t = time.time()
+            _sh([sys.executable, "-m", "plan2vec.vae", "--data", str(data), "--out", str(run),
+                 "--seed", str(cfg.seed)] + (["--no-progress"] if not cfg.progress else [])
+                + shlex.split(cfg.vae_args), "training the VAE")
+            seconds["vae"] = round(time.time() - t, 1)
+    inv = None
+    if needs_inverse(cfg):
+        inv = Path(cfg.inverse_model) if cfg.inverse_model else run / "inverse_model.pt"
+        if not inv.exists():
+            if not cfg.prepare:
+                raise SystemExit(f"error: {inv}: no inverse model (python -m eval.inverse_model --data DIR --out RUN)")
+            from collect.dataset import open_dataset
+            from eval.inverse_model import train_inverse_model
+            t = time.time()
+            print(f"[main job] training the inverse model into {inv}", flush=True)
+            icfg = InverseModelConfig(**{**asdict(cfg.inverse), "seed": cfg.seed, "device": cfg.device,
+                                         "threads": cfg.threads})
+            train_inverse_model(open_dataset(data), icfg, inv, progress=cfg.progress)
+            seconds["inverse_model"] = round(time.time() - t, 1)
+    return data, run, inv, seconds
+
+
+# ---------------------------------------------------------------------------------------------
+# one method × servo over the episodes
+def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature_models=None, recorder=None,
+                    goal_img=None) -> dict:
+    """One closed-loop episode; returns its record (scores, times, waypoint count).
+
+    models: RunModels whose observation kind turns images into network inputs (None for the oracle)."""
+    import time as _t
+
+    from eval.episodes import goal_image
+    goal_img = goal_image(env, ep) if goal_img is None else goal_img
+    goal_state = np.asarray(ep.goal_state, dtype=np.float64)
+    obs, info = env.reset(options={"start": ep.start, "goal_state": ep.goal_state})
+    tr = EpisodeTracker(task=env.task_id, optimal=ep.optimal, budget=ep.budget, start_state=info["state"],
+                        start_distance=info["distance"])
+    tr.start(info)
+    # the goal: localised once, its planner feature computed once (both timed into the first decision)
+    t0 = _t.perf_counter()
+    goal_node = localiser.locate_goal(goal_img, goal_state)
+    t1 = _t.perf_counter()
+    gx = None
+    if feature_models is not None:
+        gx = goal_feature(planner.name, feature_models, feature_models.observe(goal_img, {"state": goal_state}))
+    planner.begin(goal_node, gx)
+    t2 = _t.perf_counter()
+    extra_loc, extra_plan = t1 - t0, t2 - t1
+    graph = planner.graph
+    n_goal_wp, prev_wp = 0, None
+    changes = 0
+    while not tr.done:
+        a0 = _t.perf_counter()
+        cur = localiser.locate(obs, info)
+        a1 = _t.perf_counter()
+        node = planner.next(cur)
+        a2 = _t.perf_counter()
+        if node == GOAL:
+            wp = Waypoint(GOAL, -1, goal_img, goal_state, True)
+            n_goal_wp += 1
+        else:
+            f = int(graph.frames[node])
+            wp = Waypoint(node, f, np.array(ds.images[f]), np.asarray(ds.states[f], dtype=np.float64), False)
+        changes += int(node != prev_wp)
+        prev_wp = node
+        action = servo.act(env, obs, info, wp)
+        a3 = _t.perf_counter()
+        tr.localise_s.append(a1 - a0 + extra_loc)
+        tr.plan_s.append(a2 - a1 + extra_plan)
+        tr.servo_s.append(a3 - a2)
+        extra_loc = extra_plan = 0.0
+        if recorder is not None:
+            recorder.add(obs, info["state"], wp.image, wp.state,
+                         text=f"t={tr.steps} d={info['distance']:.3f}" + (" GOAL" if wp.is_goal else ""))
+        obs, _, terminated, _, info = env.step(action)
+        tr.step(info)
+        if terminated:
+            break
+    if recorder is not None:
+        recorder.add(obs, info["state"], None, None, text=f"t={tr.steps} {'success' if tr.success else 'failure'}")
+    rec = tr.record()
+    rec.update({"goal_node": int(goal_node), "goal_waypoints": n_goal_wp, "waypoint_changes": changes})
+    return rec
+
+
+def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfig, models=None,
+                 oracle_graph=None, inverse_path: Path | None = None, name: str = "seed0",
+                 out_dir: Path | None = None, meta: dict | None = None) -> tuple[list[dict], dict]:
+    """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir."""
+    from tqdm import tqdm
+
+    from eval.episodes import check_goal_image, goal_image
+    from eval.localise import LocalMetricLocaliser
+    from eval.oracle_graph import StateLocaliser
+    from eval.rollout_gif import RolloutRecorder
+
+    episodes = es.episodes[: cfg.episodes] if cfg.episodes else es.episodes
+    uses_gt = method == "oracle" or models is None
+    planner = make_planner(method, models=None if method == "oracle" else models, oracle_graph=oracle_graph,
+                           lookahead=cfg.lookahead, interp_step=cfg.interp_step,
+                           dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed,
+                           min_separation=cfg.min_separation, max_hops=cfg.max_hops, env=env)
+    localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
+    servo = make_servo(servo_name, inverse_path, cfg.device)
+    out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
+    stem = f"{method}--{servo_name}--{name}"
+    base = {"task": es.task, "method": method, "servo": servo_name, "name": name, "seed": cfg.seed,
+            "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(),
+            "graph": "ground-truth" if uses_gt else "local-metric", "n_nodes": int(planner.graph.n_nodes),
+            "code_version": code_version(), **(meta or {})}
+    records = []
+    bar = tqdm(episodes, desc=f"{es.task} {method}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True)
+    for k, ep in enumerate(bar):
+        gimg = goal_image(env, ep)
+        match = check_goal_image(ep, gimg, es.task)
+        rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method}/{servo_name} ep{ep.id}") \
+            if k < cfg.gifs else None
+        r = rollout_episode(env, ds, ep, planner, localiser, servo, models=models,
+                            feature_models=models if method in ("plan2vec-greedy", "plan2vec-interp", "vae") else None,
+                            recorder=rec_gif, goal_img=gimg)
+        if rec_gif is not None:
+            rec_gif.save(out_dir / "gifs" / f"{stem}--ep{ep.id}.gif")
+        records.append({**base, "episode": ep.id, "goal_image_match": match, **r})
+        bar.set_postfix(success=f"{np.mean([x['success'] for x in records]):.2f}")
+    summary = {**base, **summarise(records), "config": asdict(cfg), "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    write_jsonl(out_dir / f"{stem}.jsonl", records)
+    atomic_write_json(out_dir / f"{stem}.summary.json", summary)
+    return records, summary
+
+
+def _complete(path: Path, es, n: int) -> list[dict] | None:
+    """The records of an existing result file when it covers the same episode set, else None."""
+    if not path.exists():
+        return None
+    try:
+        recs = read_jsonl(path)
+    except (OSError, json.JSONDecodeError):
+        return None
+    if len(recs) != n or any(r.get("episodes_fingerprint") != es.fingerprint() for r in recs):
+        return None
+    return recs
+
+
+def run_name(cfg: ClosedLoopConfig, models=None) -> str:
+    if cfg.name:
+        return cfg.name
+    tag = ""
+    v = getattr(models, "variant", None) or {}
+    parts = []
+    if v.get("reward") not in (None, "binary"):
+        parts.append(f"r{v['reward']}")
+    if v.get("value_iteration") not in (None, "hard"):
+        parts.append(str(v["value_iteration"]))
+    if v.get("latent_dim") not in (None, 8):
+        parts.append(f"d{v['latent_dim']}")
+    if v.get("obs") not in (None, "image"):
+        parts.append(f"obs{v['obs']}")
+    if parts:
+        tag = "-" + "-".join(parts)
+    return f"seed{cfg.seed}{tag}"
+
+
+def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
+             models=None, episode_set=None) -> list[dict]:
+    """Every job of cfg on the fixed episodes (`episode_set` overrides the task's committed set, for
+    tests); returns the summaries (reusing complete result files)."""
+    import torch
+
+    import sim
+    from collect.dataset import open_dataset
+    from eval import episodes as E
+    from eval.models import load_run
+    from eval.oracle_graph import ground_truth_graph
+
+    torch.set_num_threads(cfg.eval_threads)
+    single_query_threads()
+    ds = open_dataset(data)
+    if ds.task != cfg.task:
+        raise SystemExit(f"error: {data} holds {ds.task!r}, not {cfg.task!r}")
+    es = episode_set if episode_set is not None else E.load_or_create(cfg.task, progress=cfg.progress)
+    n = min(cfg.episodes or len(es.episodes), len(es.episodes))
+    env = sim.make(cfg.task)
+    if models is None and run is not None and (run / "graph.npz").exists():
+        models = load_run(run, ds, cfg.device, need_vae=any(m == "vae" for m, _ in jobs(cfg)))
+    if models is None and needs_run(cfg):
+        raise SystemExit(f"error: methods {[m for m, _ in jobs(cfg) if m in LEARNED_METHODS]} need a run folder "
+                         f"with graph.npz ({run})")
+    name = run_name(cfg, models)
+    oracle_graph = None
+    if any(m == "oracle" for m, _ in jobs(cfg)) or models is None:
+        oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None)
+    meta = {"data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
+            "variant": getattr(models, "variant", {}) if models is not None else {},
+            "inverse_model": str(inverse_path) if inverse_path else None}
+    summaries = []
+    for method, servo in jobs(cfg):
+        stem = f"{method}--{servo}--{name}"
+        out_dir = Path(cfg.results) / cfg.task
+        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n)
+        if recs is not None:
+            print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
+            summaries.append({**recs[0], **summarise(recs), "records": recs})
+            continue
+        recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph, inverse_path,
+                                     name, out_dir, meta)
+        summaries.append({**summary, "records": recs})
+    env.close()
+    return summaries
+
+
+def table(summaries: list[dict]) -> str:
+    """Markdown table with 95% bootstrap intervals over the episodes of these results."""
+    from eval.scoring import episode_metric
+
+    head = "| method | servo | success (95% CI) | SPL | steps (success) | final dist | plan ms/decision | localise ms |"
+    rows = [head, "|" + "---|" * 8]
+    for s in summaries:
+        recs = s["records"]
+        su = bootstrap_ci([[episode_metric(r, "success") for r in recs]])
+        spl = bootstrap_ci([[episode_metric(r, "spl") for r in recs]])
+        st = bootstrap_ci([[episode_metric(r, "steps_success") for r in recs]])
+        fd = np.mean([r["final_distance"] for r in recs])
+        allp = np.array([t for r in recs for t in r["plan_ms_all"]])
+        loc = np.mean([r["localise_ms"]["mean"] for r in recs])
+        rows.append(f"| {s['method']} | {s['servo']} | {su[0]:.2f} [{su[1]:.2f}, {su[2]:.2f}] | {spl[0]:.2f} | "
+                    f"{st[0]:.1f} | {fd:.3f} | {np.median(allp):.3f} | {loc:.2f} |")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> list[dict]:
+    import tyro
+
+    cfg = tyro.cli(ClosedLoopConfig, args=argv)
+    t0 = time.time()
+    import torch
+    torch.set_num_threads(cfg.threads)
+    data, run, inv, seconds = prepare(cfg)
+    t_eval = time.time()
+    summaries = evaluate(cfg, data, run, inv)
+    seconds["evaluate"] = round(time.time() - t_eval, 1)
+    seconds["total"] = round(time.time() - t0, 1)
+    print()
+    print(f"{cfg.task}: {len(summaries[0]['records']) if summaries else 0} fixed episodes, data {data}, "
+          f"run {run}, code {code_version()}")
+    print(table(summaries))
+    print(f"\nwall time: {seconds} (s) on {os.cpu_count()} CPU cores")
+    name = summaries[0]["name"] if summaries else run_name(cfg)
+    atomic_write_json(Path(cfg.results) / cfg.task / f"closed_loop--{name}.timing.json",
+                      {"seconds": seconds, "config": asdict(cfg), "cpu_count": os.cpu_count(),
+                       "code_version": code_version()})
+    return summaries
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""Small helpers shared by the eval scripts: atomic writes, JSON(L), code version, config dumps."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _jsonable(x: Any) -> Any:
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {k: _jsonable(v) for k, v in dataclasses.asdict(x).items()}
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def to_json(x: Any, **kw) -> str:
+    return json.dumps(_jsonable(x), **kw)
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """Write `text` to `path` through a temporary name and os.replace (readers never see half a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def atomic_write_json(path, obj: Any, indent: int | None = 2) -> Path:
+    return atomic_write_text(path, to_json(obj, indent=indent) + "\n")
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    return path
+
+
+def write_jsonl(path, records: Iterable[dict]) -> Path:
+    return atomic_write_text(path, "".join(to_json(r) + "\n" for r in records))
+
+
+def read_jsonl(path) -> list[dict]:
+    out = []
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if line:
+                out.append(json.loads(line))
+    return out
+
+
+_VERSION: str | None = None
+
+
+def code_version() -> str:
+    """`git describe`-style id of the working tree ('<short sha>' or '<short sha>-dirty'); the package
+    version when git is unavailable."""
+    global _VERSION
+    if _VERSION is None:
+        try:
+            sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                 text=True, timeout=10, check=True).stdout.strip()
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                                   capture_output=True, text=True, timeout=10).stdout.strip()
+            _VERSION = sha + ("-dirty" if dirty else "")
+        except (OSError, subprocess.SubprocessError):
+            from importlib import metadata
+            try:
+                _VERSION = "pkg-" + metadata.version("plan2vec-bench")
+            except metadata.PackageNotFoundError:
+                _VERSION = "unknown"
+    return _VERSION
+
+
+def single_query_threads() -> None:
+    """One OpenMP thread for faiss: the closed loop sends one query at a time, and faiss's threads
+    spin-wait for each other (a single 20k-node search took 30 ms with 2 threads on a busy 2-core
+    machine, 0.09 ms with 1). Called before every search: torch shares the OpenMP runtime and resets
+    its thread count when it runs a parallel op."""
+    global _faiss
+    if _faiss is None:
+        try:
+            import faiss
+            _faiss = faiss
+        except ImportError:
+            return
+    _faiss.omp_set_num_threads(1)
+
+
+_faiss = None

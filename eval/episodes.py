@@ -1,0 +1,302 @@
+"""Fixed, versioned evaluation episodes: `eval/episodes/<task>-v<k>.json`.
+
+An episode set is drawn from a fixed evaluation seed (EVAL_SEED_BASE + a stable hash of the task id),
+never from a collection seed, so no episode is a training frame. Episode i uses only
+SeedSequence([eval_seed, i]): regenerating one episode needs no others, and the same code on another
+machine draws the same episodes. The file stores, per episode, the start reset spec, the goal state,
+a reset spec that reproduces the goal (for tasks that cannot render an arbitrary state), the optimal
+path length and the decision budget, plus the sha256 of the goal image bytes, so a renderer that
+draws differently is detected (a warning: the episodes are still the same states).
+
+Protocol (docs/EVAL.md):
+- point mass: 100 episodes; start and goal uniform in free space (velocity 0); geodesic (round the
+  walls) ≥ 0.15 m; optimal = that geodesic; budget 100 decision steps.
+- rope: 50 episodes (a PyBullet episode costs ~1 s to reset); start = the task's seeded random rope
+  (`reset(seed)`); goal = the start after m ~ U{2..6} random pick-and-place moves that touch the
+  rope (`sim.rope.random_pick_place`), so a solution of m moves exists; goals closer than
+  2 × success_threshold to the start are redrawn; optimal = m moves; budget = 3 m decisions.
+
+CLI:  python -m eval.episodes --task pointmass-open            # write (or check) the file
+      python -m eval.episodes --task pointmass-open --verify   # regenerate and compare
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eval.common import ROOT, atomic_write_json
+
+EPISODES_DIR = ROOT / "eval" / "episodes"
+EPISODES_VERSION = 1  # bump when the generation protocol changes (old files stay valid for old results)
+EVAL_SEED_BASE = 20261213  # far from the small seeds collections use
+GENERATOR = "eval.episodes/1"
+
+POINTMASS_N, POINTMASS_MIN_GEODESIC, POINTMASS_BUDGET = 100, 0.15, 100
+ROPE_N, ROPE_MOVES, ROPE_BUDGET_FACTOR, ROPE_MIN_START_FACTOR = 50, (2, 6), 3, 2.0
+
+
+class EpisodeError(RuntimeError):
+    """An episode file is missing, malformed, or differs from what the generator draws."""
+
+
+def eval_seed(task: str) -> int:
+    """The fixed evaluation seed of a task: EVAL_SEED_BASE + a stable (sha256) hash of the id."""
+    h = int(hashlib.sha256(task.encode()).hexdigest()[:8], 16) % 1_000_000
+    return EVAL_SEED_BASE + h
+
+
+def image_sha256(img: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(img, dtype=np.uint8).tobytes()).hexdigest()
+
+
+@dataclass
+class Episode:
+    """One evaluation episode (all fields JSON-serialisable)."""
+
+    id: int
+    start: dict
+    """reset spec of the start (`env.reset(options={"start": start})`)"""
+    goal_state: list[float]
+    """ground-truth goal state (success is measured against it)"""
+    goal_spec: dict
+    """reset spec whose state is the goal (renders the goal image where render_state is not available)"""
+    optimal: float
+    """optimal path length: point mass — geodesic (m); rope — number of pick-and-place moves"""
+    budget: int
+    """decision steps allowed"""
+    goal_image_sha256: str
+    start_distance: float
+    """env.state_distance(start state, goal state)"""
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class EpisodeSet:
+    task: str
+    version: int
+    seed: int
+    episodes: list[Episode]
+    protocol: dict
+    generator: str = GENERATOR
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+        return {"task": self.task, "version": self.version, "seed": self.seed, "generator": self.generator,
+                "protocol": self.protocol, "n": len(self.episodes), "episodes": [asdict(e) for e in self.episodes]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EpisodeSet":
+        return cls(task=d["task"], version=int(d["version"]), seed=int(d["seed"]), protocol=d["protocol"],
+                   generator=d.get("generator", GENERATOR), episodes=[Episode(**e) for e in d["episodes"]])
+
+    def fingerprint(self) -> str:
+        """sha256 of the canonical JSON of the episodes (identical sets ⇔ identical fingerprints)."""
+        return hashlib.sha256(json.dumps(self.to_dict()["episodes"], sort_keys=True).encode()).hexdigest()[:16]
+
+
+def episodes_path(task: str, version: int = EPISODES_VERSION, directory: Path | None = None) -> Path:
+    return Path(directory or EPISODES_DIR) / f"{task}-v{version}.json"
+
+
+def _family(task: str) -> str:
+    if task.startswith("pointmass-"):
+        return "pointmass"
+    if task.startswith("rope"):
+        return "rope"
+    raise EpisodeError(f"no evaluation-episode protocol for task {task!r}: add one in eval/episodes.py")
+
+
+def goal_image(env, ep: Episode) -> np.ndarray:
+    """The goal image: `render_state(goal)` where the task can draw a state, else a reset to goal_spec
+    (this disturbs the episode: call it before resetting to the start)."""
+    try:
+        return env.render_state(np.asarray(ep.goal_state))
+    except NotImplementedError:
+        obs, _ = env.reset(options={"start": ep.goal_spec})
+        return obs
+
+
+def _pointmass_episode(env, seed: int, i: int) -> Episode:
+    rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
+    while True:
+        s = env.sample_free_position(rng)
+        g = env.sample_free_position(rng)
+        geo = env.geodesic(s, g)
+        if np.isfinite(geo) and geo >= POINTMASS_MIN_GEODESIC:
+            break
+    start = {"state": [float(s[0]), float(s[1]), 0.0, 0.0]}
+    goal = [float(g[0]), float(g[1]), 0.0, 0.0]
+    img = env.render_state(np.asarray(goal))
+    return Episode(id=i, start=start, goal_state=goal, goal_spec={"state": goal}, optimal=float(geo),
+                   budget=POINTMASS_BUDGET, goal_image_sha256=image_sha256(img),
+                   start_distance=float(env.state_distance(np.asarray(start["state"]), np.asarray(goal))))
+
+
+def _rope_episode(env, seed: int, i: int) -> Episode:
+    from sim.rope import random_pick_place
+
+    for attempt in range(50):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i, attempt]))
+        reset_seed = int(rng.integers(2 ** 31))
+        _, info = env.reset(seed=reset_seed)
+        start, s0 = env.reset_spec(), info["state"].copy()
+        m = int(rng.integers(ROPE_MOVES[0], ROPE_MOVES[1] + 1))
+        moves, bad, tries = 0, False, 0
+        while moves < m and tries < 10 * m:
+            tries += 1
+            obs, _, terminated, _, info = env.step(random_pick_place(info["state"].reshape(-1, 2), rng))
+            if terminated or info.get("invalid", False):
+                bad = True
+                break
+            moves += bool(info.get("moved", True))
+        if bad or moves < m:
+            continue
+        goal = info["state"].copy()
+        d0 = float(env.state_distance(s0, goal))
+        if d0 < ROPE_MIN_START_FACTOR * env.success_threshold:
+            continue
+        return Episode(id=i, start=start, goal_state=[float(v) for v in goal], goal_spec=env.reset_spec(),
+                       optimal=float(m), budget=ROPE_BUDGET_FACTOR * m, goal_image_sha256=image_sha256(obs),
+                       start_distance=d0, extra={"goal_moves": m, "attempt": attempt})
+    raise EpisodeError(f"rope episode {i}: no valid goal in 50 attempts")
+
+
+def protocol(task: str) -> dict:
+    if _family(task) == "pointmass":
+        return {"n": POINTMASS_N, "min_geodesic": POINTMASS_MIN_GEODESIC, "budget": POINTMASS_BUDGET,
+                "success": "||position - goal|| < 0.04 at any step", "optimal": "geodesic (m)",
+                "start": "uniform in free space, velocity 0", "goal": "uniform in free space"}
+    return {"n": ROPE_N, "goal_moves": list(ROPE_MOVES), "budget": f"{ROPE_BUDGET_FACTOR} x goal moves",
+            "min_start_distance": f"{ROPE_MIN_START_FACTOR} x success_threshold",
+            "success": "mirror mean keypoint distance < env.success_threshold", "optimal": "goal moves",
+            "start": "env.reset(seed) (seeded random rope)", "goal": "start + m random pick-and-place moves"}
+
+
+def generate(task: str, n: int | None = None, env=None, progress: bool = False) -> EpisodeSet:
+    """Draw the evaluation episodes of `task` (deterministic: same code → same set)."""
+    import sim
+
+    fam = _family(task)
+    own = env is None
+    env = env or sim.make(task)
+    seed = eval_seed(task)
+    n = n or (POINTMASS_N if fam == "pointmass" else ROPE_N)
+    make = _pointmass_episode if fam == "pointmass" else _rope_episode
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc=f"episodes {task}", dynamic_ncols=True)
+    try:
+        eps = [make(env, seed, i) for i in it]
+    finally:
+        if own:
+            env.close()
+    return EpisodeSet(task=task, version=EPISODES_VERSION, seed=seed, episodes=eps, protocol=protocol(task))
+
+
+def save(es: EpisodeSet, path: Path | None = None) -> Path:
+    return atomic_write_json(path or episodes_path(es.task, es.version), es.to_dict(), indent=1)
+
+
+def load(task: str, version: int = EPISODES_VERSION, path: Path | None = None) -> EpisodeSet:
+    p = Path(path) if path else episodes_path(task, version)
+    if not p.exists():
+        raise EpisodeError(f"{p}: no evaluation episodes for {task!r} v{version} "
+                           f"(write them with `python -m eval.episodes --task {task}`)")
+    try:
+        es = EpisodeSet.from_dict(json.loads(p.read_text()))
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise EpisodeError(f"{p}: malformed episode file ({e})") from None
+    if es.task != task or es.version != version:
+        raise EpisodeError(f"{p}: holds {es.task!r} v{es.version}, expected {task!r} v{version}")
+    return es
+
+
+def load_or_create(task: str, version: int = EPISODES_VERSION, progress: bool = True) -> EpisodeSet:
+    """The committed episode file; generated and written once if it does not exist yet."""
+    try:
+        return load(task, version)
+    except EpisodeError:
+        if version != EPISODES_VERSION:
+            raise
+        es = generate(task, progress=progress)
+        save(es)
+        return es
+
+
+def _close(a, b, tol=1e-9) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_close(x, y, tol) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(float(a) - float(b)) <= tol * max(1.0, abs(float(a)))
+    return a == b
+
+
+def verify(es: EpisodeSet, n: int | None = None, images: bool = True, env=None) -> list[str]:
+    """Regenerate the first n episodes (all by default) and compare; returns a list of differences
+    (empty = identical). Goal-image hash differences are reported separately with 'image:'."""
+    fresh = generate(es.task, n=n or len(es.episodes), env=env)
+    problems = []
+    for a, b in zip(es.episodes, fresh.episodes):
+        for f in ("start", "goal_state", "goal_spec", "optimal", "budget", "start_distance"):
+            if not _close(getattr(a, f), getattr(b, f)):
+                problems.append(f"episode {a.id}: {f} differs")
+        if images and a.goal_image_sha256 != b.goal_image_sha256:
+            problems.append(f"image: episode {a.id}: goal image hash differs (renderer change?)")
+    return problems
+
+
+def check_goal_image(ep: Episode, img: np.ndarray, task: str) -> bool:
+    ok = image_sha256(img) == ep.goal_image_sha256
+    if not ok:
+        warnings.warn(f"{task} episode {ep.id}: the goal image differs from the recorded one (renderer or "
+                      f"simulator version change?); results may not compare with other machines", stacklevel=2)
+    return ok
+
+
+def main(argv=None) -> None:
+    from dataclasses import dataclass as _dc
+
+    import tyro
+
+    @_dc
+    class EpisodesConfig:
+        """Write or verify the fixed evaluation episodes of a task."""
+
+        task: str = "pointmass-open"
+        """task id"""
+        verify: bool = False
+        """regenerate and compare with the stored file instead of writing"""
+        n_verify: int | None = None
+        """verify only the first n episodes (default: all)"""
+        overwrite: bool = False
+        """rewrite an existing file (only when the protocol version was bumped)"""
+
+    cfg = tyro.cli(EpisodesConfig, args=argv)
+    p = episodes_path(cfg.task)
+    if cfg.verify:
+        es = load(cfg.task)
+        problems = verify(es, n=cfg.n_verify)
+        for line in problems:
+            print(line)
+        print(f"{p}: {'identical' if not problems else f'{len(problems)} differences'} "
+              f"(fingerprint {es.fingerprint()})")
+        raise SystemExit(1 if any(not x.startswith("image:") for x in problems) else 0)
+    if p.exists() and not cfg.overwrite:
+        es = load(cfg.task)
+        print(f"{p} exists ({len(es.episodes)} episodes, fingerprint {es.fingerprint()}); --verify checks it")
+        return
+    es = generate(cfg.task, progress=True)
+    save(es, p)
+    print(f"wrote {p}: {len(es.episodes)} episodes, fingerprint {es.fingerprint()}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,334 @@
+"""The leaderboard: tasks × methods × servos × training seeds (+ ablation rows), from result files.
+
+    python eval/leaderboard.py                       # aggregate results/ into leaderboard/
+    python eval/leaderboard.py --run                 # first run the grid (collect/train/evaluate what is missing)
+    python eval/leaderboard.py --run --tasks pointmass-open --seeds 0 1 2 --no-ablations
+
+Aggregation: every `results/<task>/<method>--<servo>--<name>.jsonl` is one training seed of one row;
+the row key is (task, method, servo, ablation tag), the tag being the part of <name> after
+"seed<s>" (e.g. "seed1-rgt-soft" → tag "rgt-soft"; "" = the default configuration). Per row: success,
+SPL, steps on success, final distance, improvement, planning and localisation time per decision,
+each with a 95% hierarchical bootstrap interval (seeds resampled, then episodes within each seed:
+`eval.scoring.bootstrap_ci`). Every row names its seeds, data-set size(s) and code version(s).
+
+Writes leaderboard/leaderboard.md (README tables), leaderboard.csv, leaderboard.json,
+leaderboard/success.png (success with intervals) and leaderboard/success_vs_time.png.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: import the repo's packages, not eval/'s files
+    _root = str(Path(__file__).resolve().parents[1])
+    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+    sys.path.insert(0, _root)
+
+import csv
+import io
+import json
+import re
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from eval.common import ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl
+from eval.scoring import bootstrap_ci, episode_metric
+
+ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "localise_ms")
+METHOD_ORDER = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random")
+
+# ablations: (tag, extra plan2vec.train arguments); the tag must match closed_loop.run_name's
+ABLATIONS: dict[str, tuple[str, ...]] = {
+    "rgt": ("--reward", "gt"),
+    "rlocal_metric": ("--reward", "local_metric"),
+    "soft": ("--variant", "soft"),
+    "d2": ("--latent-dim", "2"),
+    "d16": ("--latent-dim", "16"),
+}
+
+
+@dataclass
+class LeaderboardConfig:
+    """Build (and optionally first run) the leaderboard tables and plots from result files."""
+
+    results: Path = Path("results")
+    """results root written by eval/closed_loop.py"""
+    out: Path = Path("leaderboard")
+    """output folder for leaderboard.{md,csv,json} and the plots"""
+    n_boot: int = 2000
+    """bootstrap resamples per interval"""
+    boot_seed: int = 0
+    """seed of the bootstrap"""
+    run: bool = False
+    """run the grid first: for every task and seed, collect/train/evaluate whatever is missing"""
+    tasks: tuple[str, ...] = ("pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms")
+    """--run: tasks"""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """--run: training seeds (≥ 3 for the leaderboard)"""
+    methods: tuple[str, ...] = METHOD_ORDER
+    """--run: planners"""
+    servos: tuple[str, ...] = ("learned", "oracle")
+    """--run: servos"""
+    frames: int = 20000
+    """--run: frames per data set (one data set per task, seed 0)"""
+    episodes: int | None = None
+    """--run: first n evaluation episodes only (default all)"""
+    ablations: bool = True
+    """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
+    ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
+    """--run: tasks of the ablation rows"""
+    ablation_methods: tuple[str, ...] = ("plan2vec-greedy", "plan2vec-interp")
+    """--run: methods of the ablation rows"""
+    ablation_servos: tuple[str, ...] = ("learned",)
+    """--run: servos of the ablation rows"""
+    train_args: str = ""
+    """--run: extra arguments for every `python -m plan2vec.train`, one string"""
+    progress: bool = True
+    """progress bars"""
+
+
+# ---------------------------------------------------------------------------------------------
+def tag_of(name: str) -> str:
+    m = re.match(r"seed\d+(?:-(.*))?$", name)
+    return (m.group(1) or "") if m else name
+
+
+def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
+    """{(task, method, servo, tag): {seed: records}} from every result JSONL under `results`."""
+    rows: dict[tuple, dict[int, list[dict]]] = defaultdict(dict)
+    for p in sorted(Path(results).glob("*/*.jsonl")):
+        recs = read_jsonl(p)
+        if not recs or "method" not in recs[0]:
+            continue
+        r0 = recs[0]
+        key = (r0["task"], r0["method"], r0["servo"], tag_of(r0["name"]))
+        seed = int(r0.get("seed", 0))
+        if seed in rows[key]:
+            raise ValueError(f"{p}: seed {seed} of {key} appears twice among the result files")
+        rows[key][seed] = recs
+    return rows
+
+
+def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
+    task, method, servo, tag = key
+    seeds = sorted(by_seed)
+    allrecs = [r for s in seeds for r in by_seed[s]]
+    row = {"task": task, "method": method, "servo": servo, "ablation": tag or "default", "seeds": seeds,
+           "n_seeds": len(seeds), "episodes_per_seed": sorted({len(by_seed[s]) for s in seeds}),
+           "data_frames": sorted({r.get("data_frames") for r in allrecs if r.get("data_frames") is not None}),
+           "graph": sorted({r.get("graph", "") for r in allrecs}),
+           "n_nodes": sorted({r.get("n_nodes") for r in allrecs if r.get("n_nodes") is not None}),
+           "code_version": sorted({r.get("code_version", "unknown") for r in allrecs}),
+           "episodes_version": sorted({r.get("episodes_version") for r in allrecs}),
+           "variant": allrecs[0].get("variant", {})}
+    for m in ROW_METRICS:
+        groups = [[episode_metric(r, m) for r in by_seed[s]] for s in seeds]
+        mean, lo, hi = bootstrap_ci(groups, n_boot=n_boot, seed=boot_seed)
+        row[m] = {"mean": mean, "lo": lo, "hi": hi}
+        row[m]["per_seed"] = [float(np.nanmean(g)) if np.isfinite(g).any() else float("nan")
+                              for g in map(np.asarray, groups)]
+    allp = np.array([t for r in allrecs for t in r.get("plan_ms_all", [])])
+    row["plan_ms_median_per_decision"] = float(np.median(allp)) if allp.size else float("nan")
+    return row
+
+
+def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
+    rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in load_results(results).items()]
+    order = {m: i for i, m in enumerate(METHOD_ORDER)}
+    rows.sort(key=lambda r: (r["task"], r["ablation"] != "default", r["ablation"], r["servo"],
+                             order.get(r["method"], 99), r["method"]))
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+def _fmt(v: dict, digits: int = 2, pct: bool = False) -> str:
+    if not np.isfinite(v["mean"]):
+        return "–"
+    k = 100 if pct else 1
+    d = 0 if pct else digits
+    return f"{v['mean'] * k:.{d}f} [{v['lo'] * k:.{d}f}, {v['hi'] * k:.{d}f}]"
+
+
+def _fmt_plain(x: float, digits: int) -> str:
+    return f"{x:.{digits}f}" if np.isfinite(x) else "–"
+
+
+def markdown(rows: list[dict], meta: dict) -> str:
+    lines = [f"<!-- generated by `python eval/leaderboard.py` from {meta['results']} at {meta['written']} -->", ""]
+    lines.append("Success and SPL in %, mean [95% bootstrap CI over seeds × episodes]; steps = mean decision "
+                 "steps of successful episodes; plan ms = median planning time per decision.")
+    for task in sorted({r["task"] for r in rows}):
+        for part, sel in (("", lambda r: r["ablation"] == "default"), (" — ablations", lambda r: r["ablation"] != "default")):
+            rs = [r for r in rows if r["task"] == task and sel(r)]
+            if not rs:
+                continue
+            rope = task.startswith("rope")
+            lines += ["", f"### {task}{part}", ""]
+            head = ["method", "servo"] + (["ablation"] if part else []) + ["success %", "SPL %", "steps",
+                    "final dist"] + (["improvement %"] if rope else []) + ["plan ms", "seeds", "frames", "code"]
+            lines.append("| " + " | ".join(head) + " |")
+            lines.append("|" + "---|" * len(head))
+            for r in rs:
+                cells = [r["method"], r["servo"]] + ([r["ablation"]] if part else []) + [
+                    _fmt(r["success"], pct=True), _fmt(r["spl"], pct=True),
+                    _fmt_plain(r["steps_success"]["mean"], 1), _fmt_plain(r["final_distance"]["mean"], 3)]
+                if rope:
+                    cells.append(_fmt(r["improvement"], pct=True))
+                cells += [_fmt_plain(r["plan_ms_median_per_decision"], 3), ",".join(map(str, r["seeds"])),
+                          ",".join(map(str, r["data_frames"])), ",".join(r["code_version"])]
+                lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+CSV_FIELDS = ["task", "method", "servo", "ablation", "n_seeds", "seeds", "data_frames", "n_nodes", "code_version",
+              "episodes_version", "graph"] + [f"{m}_{s}" for m in ROW_METRICS for s in ("mean", "lo", "hi")] + \
+             ["plan_ms_median_per_decision"]
+
+
+def to_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS)
+    w.writeheader()
+    for r in rows:
+        d = {k: (" ".join(map(str, r[k])) if isinstance(r.get(k), list) else r.get(k)) for k in CSV_FIELDS if k in r}
+        for m in ROW_METRICS:
+            for s in ("mean", "lo", "hi"):
+                d[f"{m}_{s}"] = f"{r[m][s]:.6g}"
+        d["plan_ms_median_per_decision"] = f"{r['plan_ms_median_per_decision']:.6g}"
+        w.writerow(d)
+    return buf.getvalue()
+
+
+def plots(rows: list[dict], out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    main = [r for r in rows if r["ablation"] == "default"]
+    if not main:
+        return []
+    written = []
+    tasks = sorted({r["task"] for r in main})
+    servos = sorted({r["servo"] for r in main})
+    fig, axes = plt.subplots(len(servos), 1, figsize=(max(6, 1.6 * len(tasks) * 2), 2.8 * len(servos)), squeeze=False)
+    colours = dict(zip(METHOD_ORDER, plt.cm.tab10.colors))
+    for ax, servo in zip(axes[:, 0], servos):
+        width = 0.8 / len(METHOD_ORDER)
+        for j, m in enumerate(METHOD_ORDER):
+            xs, ys, err = [], [], [[], []]
+            for i, t in enumerate(tasks):
+                r = next((r for r in main if r["task"] == t and r["method"] == m and r["servo"] == servo), None)
+                if r is None:
+                    continue
+                s = r["success"]
+                xs.append(i + (j - len(METHOD_ORDER) / 2 + 0.5) * width)
+                ys.append(100 * s["mean"])
+                err[0].append(100 * (s["mean"] - s["lo"])); err[1].append(100 * (s["hi"] - s["mean"]))
+            if xs:
+                ax.bar(xs, ys, width, yerr=err, capsize=2, label=m, color=colours[m])
+        ax.set_xticks(range(len(tasks)), tasks, fontsize=8)
+        ax.set_ylabel("success %")
+        ax.set_ylim(0, 105)
+        ax.set_title(f"{servo} servo (95% bootstrap CI over seeds × episodes)", fontsize=9)
+        ax.legend(fontsize=7, ncol=3, loc="upper right")
+    fig.tight_layout()
+    written.append(_save(fig, out / "success.png"))
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.3 * len(tasks), 3.0), squeeze=False)
+    for ax, t in zip(axes[0], tasks):
+        for r in (r for r in main if r["task"] == t):
+            x = r["plan_ms_median_per_decision"]
+            if not np.isfinite(x):
+                continue
+            s = r["success"]
+            mk = "o" if r["servo"] == "learned" else "s"
+            ax.errorbar([max(x, 1e-3)], [100 * s["mean"]], yerr=[[100 * (s["mean"] - s["lo"])], [100 * (s["hi"] - s["mean"])]],
+                        fmt=mk, color=colours.get(r["method"], "k"), capsize=2, ms=5,
+                        label=f"{r['method']} ({r['servo']})")
+        ax.set_xscale("log")
+        ax.set(xlabel="planning ms per decision (median)", ylabel="success %", title=t, ylim=(0, 105))
+        ax.title.set_fontsize(9)
+    h, l = axes[0, 0].get_legend_handles_labels()
+    if h:
+        axes[0, -1].legend(h, l, fontsize=6, loc="lower right")
+    fig.tight_layout()
+    written.append(_save(fig, out / "success_vs_time.png"))
+    plt.close(fig)
+    return written
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
+    """Aggregate `results` and write the markdown, CSV, JSON and plots into `out`."""
+    rows = aggregate(results, n_boot, boot_seed)
+    meta = {"results": str(results), "written": time.strftime("%Y-%m-%dT%H:%M:%S"), "n_boot": n_boot,
+            "boot_seed": boot_seed, "interval": "95% percentile bootstrap; seeds resampled, then episodes within seeds",
+            "code_version_of_build": code_version()}
+    out = Path(out)
+    atomic_write_text(out / "leaderboard.md", markdown(rows, meta))
+    atomic_write_text(out / "leaderboard.csv", to_csv(rows))
+    atomic_write_json(out / "leaderboard.json", {"meta": meta, "rows": rows})
+    plots(rows, out)
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+def run_grid(cfg: LeaderboardConfig) -> dict:
+    """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings."""
+    from eval.closed_loop import ClosedLoopConfig, evaluate, prepare
+
+    timings = {}
+    jobs = []
+    for task in cfg.tasks:
+        for seed in cfg.seeds:
+            jobs.append((task, seed, "", cfg.methods, cfg.servos, ()))
+    if cfg.ablations:
+        for task in cfg.ablation_tasks:
+            for tag, args in ABLATIONS.items():
+                for seed in cfg.seeds:
+                    jobs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args))
+    for task, seed, tag, methods, servos, args in jobs:
+        t0 = time.time()
+        runs = ROOT / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag else ""))
+        cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
+                              servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
+                              episodes=cfg.episodes, results=cfg.results, gifs=0 if tag else 2,
+                              train_args=" ".join([cfg.train_args, *args]).strip(),
+                              inverse_model=ROOT / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
+                              progress=cfg.progress)
+        data, run, inv, secs = prepare(cl)
+        evaluate(cl, data, run, inv)
+        secs["total"] = round(time.time() - t0, 1)
+        timings[f"{task}/seed{seed}{'-' + tag if tag else ''}"] = secs
+        print(f"[leaderboard] {task} seed {seed} {tag or 'default'}: {secs}", flush=True)
+    return timings
+
+
+def main(argv=None) -> list[dict]:
+    import tyro
+
+    cfg = tyro.cli(LeaderboardConfig, args=argv)
+    if cfg.run:
+        t0 = time.time()
+        timings = run_grid(cfg)
+        import os
+        atomic_write_json(Path(cfg.out) / "run_timings.json",
+                          {"total_s": round(time.time() - t0, 1), "jobs": timings, "config": asdict(cfg),
+                           "cpu_count": os.cpu_count(), "code_version": code_version()})
+    rows = build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
+    print((Path(cfg.out) / "leaderboard.md").read_text())
+    print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, success.png, success_vs_time.png")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,148 @@
+"""The ground-truth state graph of a data set (oracle planner only) and localisation on it by state.
+
+Nodes are data-set frames (the run graph's nodes when a run is given, so both planners share a node
+set). Edges join frames whose ground-truth `env.state_distance` is below a radius: 1.25 × the 90th
+percentile of one-step distances in the data (point mass ≈ 0.028 m), plus every consecutive pair.
+Point-mass edges whose straight segment touches a wall are dropped. Edge cost = distance + a hop
+cost (¼ radius) so shortest paths prefer few long hops (each hop is one servo target).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from eval.common import single_query_threads
+from eval.models import GraphView
+
+K_CANDIDATES = 16
+RADIUS_FACTOR, RADIUS_QUANTILE, HOP_COST = 1.25, 0.9, 0.25
+
+
+def _is_pointmass(env) -> bool:
+    return hasattr(env, "free_space") and env.task_id.startswith("pointmass-")
+
+
+def _key(env, states: np.ndarray) -> np.ndarray:
+    """Vectors whose L2 neighbours are candidate neighbours under env.state_distance."""
+    if _is_pointmass(env):
+        return np.ascontiguousarray(states[:, :2], dtype=np.float32)
+    return np.ascontiguousarray(states, dtype=np.float32)
+
+
+def _mirror(env, key: np.ndarray) -> np.ndarray | None:
+    """The rope's state has no head or tail: also index each state with its keypoints reversed."""
+    if env.task_id.startswith("rope"):
+        n = key.shape[1] // 2
+        return np.ascontiguousarray(key.reshape(len(key), n, 2)[:, ::-1].reshape(len(key), -1))
+    return None
+
+
+def _segment_free(env, a: np.ndarray, b: np.ndarray, n: int = 8) -> np.ndarray:
+    """Whether the straight segments a→b (point mass) keep the mass clear of every wall.
+
+    A recorded mass sliding along a wall touches it (contact at exactly its radius), so the clearance
+    asked for is the radius less 3 mm, not env.free_space's radius plus 1 mm."""
+    from sim.pointmass import RADIUS
+
+    t = np.linspace(0, 1, n)[None, :, None]
+    pts = a[:, None, :2] * (1 - t) + b[:, None, :2] * t
+    ok = np.ones(len(a), dtype=bool)
+    for w in env.walls:
+        dx = np.maximum(np.abs(pts[..., 0] - w.cx) - w.hx, 0.0)
+        dy = np.maximum(np.abs(pts[..., 1] - w.cy) - w.hy, 0.0)
+        ok &= (np.hypot(dx, dy) > RADIUS - 3e-3).all(1)
+    return ok
+
+
+class StateIndex:
+    """Nearest node by ground-truth state (exact env.state_distance among faiss L2 candidates)."""
+
+    def __init__(self, env, states: np.ndarray):
+        import faiss
+
+        self.env, self.states = env, np.asarray(states, dtype=np.float64)
+        key = _key(env, self.states)
+        mir = _mirror(env, key)
+        self.n = len(key)
+        allk = key if mir is None else np.concatenate([key, mir])
+        self.index = faiss.IndexFlatL2(allk.shape[1])
+        self.index.add(allk)
+        self._key_of = lambda s: _key(env, np.atleast_2d(s))
+
+    def candidates(self, states: np.ndarray, k: int) -> np.ndarray:
+        """(M, k') candidate nodes by L2 on the key (both orientations for the rope; -1 = none)."""
+        kk = min(self.index.ntotal, k * (2 if self.index.ntotal > self.n else 1))
+        if len(states) == 1:
+            single_query_threads()
+        _, idx = self.index.search(self._key_of(np.asarray(states, dtype=np.float64)), kk)
+        return np.where(idx >= 0, idx % self.n, -1)
+
+    def search(self, states: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(M, S) states → (dist (M, k), node (M, k)) sorted by env.state_distance."""
+        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        idx = self.candidates(states, max(k, 4))
+        out_d, out_i = [], []
+        for r in range(len(states)):
+            cand = np.unique(idx[r][idx[r] >= 0])
+            d = np.asarray(self.env.state_distance(states[r][None], self.states[cand])).reshape(-1)
+            o = np.argsort(d)[:k]
+            out_d.append(d[o]); out_i.append(cand[o])
+        return np.asarray(out_d), np.asarray(out_i)
+
+
+def ground_truth_graph(env, ds, frames: np.ndarray | None = None) -> GraphView:
+    """GraphView over `frames` (default: every frame) with ground-truth edges (see module doc).
+    Extra attributes: radius, states (N, S), state_index (StateIndex), step_scale (median one-step
+    state distance)."""
+    frames = np.arange(len(ds)) if frames is None else np.asarray(frames, dtype=np.int64)
+    states = np.asarray(ds.states[frames], dtype=np.float64)
+    n = len(frames)
+    # consecutive pairs among the nodes: global frame f and f + 1 of one episode
+    where = -np.ones(len(ds), dtype=np.int64)
+    where[frames] = np.arange(n)
+    nxt = frames + 1
+    ok = nxt < len(ds)
+    ok[ok] &= ds.episode_id[nxt[ok]] == ds.episode_id[frames[ok]]
+    ta = np.flatnonzero(ok)
+    tb = where[nxt[ok]]
+    ta, tb = ta[tb >= 0], tb[tb >= 0]
+    d_temporal = np.asarray(env.state_distance(states[ta], states[tb])).reshape(-1)
+    radius = RADIUS_FACTOR * float(np.quantile(d_temporal, RADIUS_QUANTILE)) if len(ta) else 0.03
+    index = StateIndex(env, states)
+    rows, cols = [ta], [tb]
+    for s in range(0, n, 4096):
+        nb = index.candidates(states[s:s + 4096], K_CANDIDATES + 1)
+        rows.append(np.repeat(np.arange(s, s + len(nb)), nb.shape[1])); cols.append(nb.reshape(-1))
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    keep = (r != c) & (c >= 0)
+    a, b = np.minimum(r[keep], c[keep]), np.maximum(r[keep], c[keep])
+    pair = np.unique(a * n + b)
+    a, b = pair // n, pair % n
+    temporal = np.isin(pair, np.minimum(ta, tb) * n + np.maximum(ta, tb))
+    d = np.asarray(env.state_distance(states[a], states[b]), dtype=np.float64).reshape(-1)
+    keep = (d < radius) | temporal
+    if _is_pointmass(env):
+        keep &= _segment_free(env, states[a], states[b])
+    a, b, d = a[keep], b[keep], d[keep]
+    w = d + HOP_COST * radius
+    adj = sp.coo_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+    g = GraphView(adj=adj, frames=frames)
+    g.radius, g.states, g.state_index = radius, states, index
+    g.step_scale = float(np.median(d_temporal)) if len(d_temporal) else radius / 2  # a typical one-step move
+    return g
+
+
+class StateLocaliser:
+    """Localises by ground-truth state (the oracle's privilege): the nearest node under state_distance."""
+
+    uses_state = True
+
+    def __init__(self, graph: GraphView):
+        self.graph = graph
+
+    def locate(self, obs, info) -> int:
+        _, idx = self.graph.state_index.search(np.asarray(info["state"])[None], 1)
+        return int(idx[0, 0])
+
+    def locate_goal(self, goal_obs, goal_state) -> int:
+        return self.locate(None, {"state": np.asarray(goal_state)})

@@ -1,0 +1,305 @@
+"""Planners: given the localised current node and the goal, pick the next waypoint node of a graph.
+
+Every planner works on a `GraphView` (the run's local-metric graph; the oracle: the ground-truth state
+graph) and shares one final-approach rule: when the current node is the goal node or one of its graph
+neighbours, the waypoint is the goal itself (`GOAL`), which the servo then drives to (the goal image
+for the learned servo, the goal state for the oracle servo).
+
+| name | next waypoint |
+|---|---|
+| plan2vec-greedy | the neighbour with the smallest V = ‖φ(n) − φ(goal image)‖ (per-step cost: the degree) |
+| plan2vec-interp | the point `step` along the straight line φ(current node) → φ(goal) in latent space, snapped to its nearest node (a latent index: exact up to 5k nodes, HNSW above) |
+| dijkstra | the next hop of a shortest path on the same graph, re-planned every decision (scipy csgraph; edge cost 1 per hop, or the local metric f with `weight="metric"`) |
+| vae | greedy on the same graph with ‖z(n) − z(goal image)‖, z = VAE posterior means |
+| oracle | the next hop of a shortest path on the ground-truth state graph |
+| random | a uniformly random neighbour |
+
+Waypoints are chained (see `Planner`) until at least `min_separation` from the current node;
+`lookahead` > 1 chains at least that many choices (a farther servo target).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra as _csgraph_dijkstra
+
+from eval.common import single_query_threads
+from eval.models import GraphView
+
+GOAL = -1
+HNSW_ABOVE = 5_000  # nodes: exact flat search below, HNSW (per-query cost flat in N) above
+
+PLANNERS = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random")
+
+
+class PlannerError(ValueError):
+    """A planner cannot run with what the run folder provides (the message says what is missing)."""
+
+
+class LatentIndex:
+    """Nearest node to a latent point: faiss IndexFlatL2 up to HNSW_ABOVE nodes, IndexHNSWFlat (M 32,
+    efSearch 64: approximate, per-query cost flat in N) above."""
+
+    def __init__(self, latents: np.ndarray, hnsw_above: int = HNSW_ABOVE):
+        import faiss
+
+        self.latents = np.ascontiguousarray(latents, dtype=np.float32)
+        d = self.latents.shape[1]
+        if len(self.latents) > hnsw_above:
+            single_query_threads()  # a one-thread build is deterministic
+            self.index = faiss.IndexHNSWFlat(d, 32)
+            self.index.hnsw.efConstruction = 64
+            self.index.add(self.latents)
+            self.index.hnsw.efSearch = 64
+            self.kind = "hnsw"
+        else:
+            self.index = faiss.IndexFlatL2(d)
+            self.index.add(self.latents)
+            self.kind = "flat"
+
+    def search(self, q: np.ndarray, k: int) -> np.ndarray:
+        single_query_threads()
+        _, i = self.index.search(np.ascontiguousarray(q, dtype=np.float32).reshape(1, -1), k)
+        return i[0][i[0] >= 0]
+
+
+class Planner:
+    """Base: `begin(goal_node, goal_feature)` once per episode, then `next(current) -> node | GOAL`.
+
+    Waypoints are chained: a planner keeps choosing from the last chosen node until the waypoint is at
+    least `min_separation` away from the current node (`separation(c, nodes)`: local metric f between
+    node embeddings, or state distance on the ground-truth graph), or `max_hops` hops, or the goal's
+    neighbourhood. Dense data make many graph edges join near-duplicate frames; a servo asked to move
+    1 mm cannot resolve the direction from 64 px images and the agent stalls."""
+
+    name = "planner"
+
+    def __init__(self, graph: GraphView, lookahead: int = 1, separation=None, min_separation: float = 0.0,
+                 max_hops: int = 8):
+        self.graph = graph
+        self.lookahead = max(1, int(lookahead))
+        self.separation = separation
+        self.min_separation = float(min_separation)
+        self.max_hops = max(self.lookahead, int(max_hops))
+        self.goal_node = None
+
+    def begin(self, goal_node: int, goal_feature: np.ndarray | None = None) -> None:
+        self.goal_node = int(goal_node)
+
+    def near_goal(self, node: int) -> bool:
+        return node == self.goal_node or self.graph.is_neighbour(node, self.goal_node)
+
+    def far_enough(self, current: int, node: int) -> bool:
+        if self.separation is None or self.min_separation <= 0:
+            return True
+        return float(np.asarray(self.separation(current, np.array([node])))[0]) >= self.min_separation
+
+    def next(self, current: int) -> int:
+        current = int(current)
+        if self.near_goal(current):
+            return GOAL
+        node, chain = current, {current}
+        for h in range(self.max_hops):
+            nxt = self._step(node)
+            if nxt == GOAL:
+                return GOAL if node == current else node
+            if nxt in chain:  # a cycle of the heuristic: stop at the last new node
+                break
+            chain.add(nxt)
+            node = nxt
+            if self.near_goal(node) or (h + 1 >= self.lookahead and self.far_enough(current, node)):
+                break
+        return node if node != current else GOAL
+
+    def _step(self, node: int) -> int:
+        raise NotImplementedError
+
+
+class GreedyPlanner(Planner):
+    """Step to the neighbour whose latent is nearest the goal's (plan2vec-greedy; vae with VAE latents)."""
+
+    def __init__(self, graph: GraphView, node_latents: np.ndarray, name: str, lookahead: int = 1, **sep):
+        super().__init__(graph, lookahead, **sep)
+        self.z = np.asarray(node_latents, dtype=np.float32)
+        self.name = name
+        self.zg = None
+
+    def begin(self, goal_node, goal_feature=None):
+        super().begin(goal_node)
+        self.zg = np.asarray(goal_feature if goal_feature is not None else self.z[goal_node], np.float32).reshape(-1)
+
+    def _step(self, node):
+        nb = self.graph.neighbours(node)
+        if len(nb) == 0:
+            return GOAL
+        v = ((self.z[nb] - self.zg) ** 2).sum(1)
+        return int(nb[np.argmin(v)])
+
+
+class InterpPlanner(Planner):
+    """Straight line in latent space, snapped to data-set frames (the O(1) planner of the paper).
+
+    step: latent distance per waypoint, in units of the median latent length of a graph edge."""
+
+    name = "plan2vec-interp"
+
+    def __init__(self, graph: GraphView, node_latents: np.ndarray, step: float = 1.0, k: int = 8,
+                 index: LatentIndex | None = None, seed: int = 0, **sep):
+        super().__init__(graph, 1, **sep)
+        self.z = np.asarray(node_latents, dtype=np.float32)
+        self.index = index or LatentIndex(self.z)
+        coo = graph.adj.tocoo()
+        rng = np.random.default_rng(seed)
+        sel = rng.choice(coo.nnz, size=min(coo.nnz, 20000), replace=False) if coo.nnz else np.zeros(0, int)
+        edge = np.linalg.norm(self.z[coo.row[sel]] - self.z[coo.col[sel]], axis=1)
+        self.edge_length = float(np.median(edge)) if len(edge) else 1.0
+        self.step_length = float(step) * self.edge_length
+        self.k = k
+        self.zg = None
+
+    def begin(self, goal_node, goal_feature=None):
+        super().begin(goal_node)
+        self.zg = np.asarray(goal_feature if goal_feature is not None else self.z[goal_node], np.float32).reshape(-1)
+
+    def next(self, current):
+        current = int(current)
+        if self.near_goal(current):
+            return GOAL
+        zc = self.z[current]
+        delta = self.zg - zc
+        L = float(np.linalg.norm(delta))
+        step = self.step_length
+        best = None
+        for _ in range(4):  # snapped waypoint too close to the current node: twice the step, up to 8x
+            target = self.zg if L <= step else zc + delta * (step / L)
+            cand = self.index.search(target, self.k)
+            cand = cand[cand != current]
+            if len(cand):
+                best = int(cand[0]) if best is None else best
+                if self.separation is None or self.min_separation <= 0:
+                    return int(cand[0])
+                far = np.asarray(self.separation(current, cand)) >= self.min_separation
+                if far.any():
+                    return int(cand[np.argmax(far)])
+            if L <= step:
+                break
+            step *= 2
+        return best if best is not None else GOAL
+
+
+class ShortestPathPlanner(Planner):
+    """Next hop of a shortest path to the goal node, re-planned every decision (single-source Dijkstra
+    from the goal over the symmetric graph: d(n) = distance n → goal; next = argmin w(c, n) + d(n))."""
+
+    def __init__(self, graph: GraphView, name: str, weight: str = "hops", lookahead: int = 1, **sep):
+        super().__init__(graph, lookahead, **sep)
+        self.name = name
+        W = graph.adj.copy().astype(np.float64)
+        if weight == "hops":
+            W.data[:] = 1.0
+        elif weight == "metric":
+            W.data = np.maximum(W.data, 1e-6)  # an explicit 0 would be an edge of cost 0; keep it positive
+        elif weight != "value":
+            raise PlannerError(f"dijkstra weight must be 'hops', 'metric' or 'value', got {weight!r}")
+        self.W = W.tocsr()
+        self.dist = None
+
+    def begin(self, goal_node, goal_feature=None):
+        super().begin(goal_node)
+        self.dist = None
+
+    def plan(self) -> np.ndarray:
+        """Distances of every node to the goal node (one full Dijkstra)."""
+        return _csgraph_dijkstra(self.W, directed=True, indices=self.goal_node)
+
+    def next(self, current):
+        self.dist = self.plan()  # re-plan: the timed cost of a graph-search decision
+        return super().next(current)
+
+    def _step(self, node):
+        a, b = self.W.indptr[node], self.W.indptr[node + 1]
+        nb, w = self.W.indices[a:b], self.W.data[a:b]
+        if len(nb) == 0:
+            return GOAL
+        tot = w + self.dist[nb]
+        j = int(np.argmin(tot))
+        if not np.isfinite(tot[j]):
+            return GOAL  # the goal is in another component: head straight for it
+        return int(nb[j])
+
+
+class RandomPlanner(Planner):
+    """A uniformly random graph neighbour each decision (the chance baseline)."""
+
+    name = "random"
+
+    def __init__(self, graph: GraphView, seed: int = 0, **sep):
+        super().__init__(graph, 1, **sep)
+        self.rng = np.random.default_rng(seed)
+
+    def _step(self, node):
+        nb = self.graph.neighbours(node)
+        return int(self.rng.choice(nb)) if len(nb) else GOAL
+
+
+def learned_separation(models):
+    """separation(c, nodes) = local metric f between the node embeddings of c and of nodes."""
+    emb = models.graph.embeddings
+
+    def sep(c, nodes):
+        nodes = np.asarray(nodes)
+        return models.local_score(np.repeat(emb[c][None], len(nodes), 0), emb[nodes])
+    return sep
+
+
+def state_separation(env, graph: GraphView):
+    """separation(c, nodes) = env.state_distance between the nodes' recorded states (ground-truth graph)."""
+    def sep(c, nodes):
+        return np.atleast_1d(env.state_distance(graph.states[c][None], graph.states[np.asarray(nodes)]))
+    return sep
+
+
+def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, lookahead: int = 1,
+                 interp_step: float = 1.0, dijkstra_weight: str = "hops", seed: int = 0,
+                 min_separation: float = 0.9, max_hops: int = 8, env=None) -> Planner:
+    """Build planner `name` from RunModels (`eval.models`) and/or the ground-truth graph.
+
+    min_separation: waypoints are chained until this far from the current node, in units of a typical
+    one-step move on the graph (the median local metric f, or the median state distance, over the graph's
+    consecutive-frame edges)."""
+    if name not in PLANNERS:
+        raise PlannerError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    gt = name == "oracle" or (name == "random" and models is None)
+    if gt:
+        if oracle_graph is None:
+            raise PlannerError(f"the {name} planner needs the ground-truth state graph (or a run folder)")
+        sep = {"separation": state_separation(env, oracle_graph) if env is not None else None,
+               "min_separation": min_separation * getattr(oracle_graph, "step_scale", 0.0), "max_hops": max_hops}
+        if name == "oracle":
+            return ShortestPathPlanner(oracle_graph, "oracle", weight="value", lookahead=lookahead, **sep)
+        return RandomPlanner(oracle_graph, seed, **sep)
+    if models is None:
+        raise PlannerError(f"planner {name!r} needs a plan2vec run folder (--run)")
+    scale = models.step_scale if models.step_scale is not None else models.neighbour_threshold
+    sep = {"separation": learned_separation(models), "min_separation": min_separation * scale, "max_hops": max_hops}
+    if name == "random":
+        return RandomPlanner(models.graph, seed, **sep)
+    if name == "dijkstra":
+        return ShortestPathPlanner(models.graph, "dijkstra", weight=dijkstra_weight, lookahead=lookahead, **sep)
+    if name in ("plan2vec-greedy", "plan2vec-interp"):
+        if models.node_latents is None or models.global_embed is None:
+            raise PlannerError(f"{name} needs global_metric.pt and node_latents.npy in {models.run_dir}")
+        if name == "plan2vec-greedy":
+            return GreedyPlanner(models.graph, models.node_latents, name, lookahead, **sep)
+        return InterpPlanner(models.graph, models.node_latents, step=interp_step, seed=seed, **sep)
+    if models.vae_node_latents is None or models.vae_encode is None:
+        raise PlannerError(f"the vae planner needs vae.pt in {models.run_dir}")
+    return GreedyPlanner(models.graph, models.vae_node_latents, "vae", lookahead, **sep)
+
+
+def goal_feature(name: str, models, goal_obs: np.ndarray) -> np.ndarray | None:
+    """What a planner compares nodes with: φ(goal image) for plan2vec, the VAE mean for vae."""
+    if name in ("plan2vec-greedy", "plan2vec-interp"):
+        return models.global_embed(goal_obs)[0]
+    if name == "vae":
+        return models.vae_encode(goal_obs)[0]
+    return None

@@ -1,0 +1,565 @@
+"""Train Plan2Vec end to end: local metric → graph → global metric φ by the planning game.
+
+    python -m plan2vec.train --data DIR --out RUN --reward binary|gt|local_metric --variant hard|soft \
+        --latent-dim 8 --seed 0 [--obs image|state] [--resume]
+
+Stages (each skipped when its file is already in RUN): RUN/local_metric.pt (plan2vec.local_metric),
+RUN/graph.npz (plan2vec.graph), then value iteration for φ, which writes RUN/global_metric.pt,
+RUN/checkpoint.pt (optimizer, target network, step count, RNG states; `--resume` continues from it),
+RUN/node_latents.npy (φ of every graph node), RUN/log.csv, RUN/summary.json and RUN/figures/.
+
+Value iteration, one epoch: (1) refresh the node-latent cache z = φ_target(all nodes) — the games and
+the Bellman targets read z, so no network call happens per game step; (2) play `game.n_games` games in
+lockstep and store their transitions (+ hindsight); (3) `updates_per_epoch` gradient steps on the
+Bellman residual, soft-updating φ_target after each; the buffer is cleared every `clear_every` epochs
+(on-policy value iteration). See plan2vec/planning_game.py for the game and target conventions.
+
+φ (plan2vec/global_metric.py) is by default an MLP head on the frozen local-metric encoder e(x); the
+node features are graph.embeddings (checked against the local metric), so value iteration never runs a
+CNN (`--net.trunk cnn` trains φ from pixels instead: far slower on CPUs). The learning curve and
+summary.json score graph planning success on held-out pairs (plan2vec/evaluate.py).
+"""
+from __future__ import annotations
+
+import os
+
+# Threads that sleep instead of spinning at OpenMP barriers: on a shared 2-core machine spinning makes
+# small torch ops 10-100x slower (measured: MLP embedding of 20k states 0.05 s passive, 5 s spinning).
+# Only takes effect when torch is first imported after this line (the CLI).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import copy
+import csv
+import json
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
+from plan2vec.graph import GraphConfig
+from plan2vec.local_metric import LocalMetricConfig
+from plan2vec.nets import pick_device
+from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, edge_costs,
+                                    graph_planning_success, play, sample_pairs, transitions_from_games)
+
+CHECKPOINT_VERSION = 1
+LOG_FIELDS = ["step", "epoch", "wall_s", "loss", "v_mean", "target_mean", "game_reached", "game_hops",
+              "buffer", "eval_success", "eval_success_plain", "eval_mean_steps"]
+
+@dataclass
+class ValueIterationConfig:
+    """Optimisation of φ on the Bellman residual of the planning game."""
+
+    updates: int = 8000
+    """total gradient steps (`--resume` continues the count up to this). Binary and local-metric costs
+    converge in ~2000 on the point-mass rooms; metric (gt) costs need ~7000 over the local-metric trunk"""
+    updates_per_epoch: int = 10
+    """gradient steps per epoch; the node-latent cache is refreshed and new games played every epoch
+    (values propagate about one hop per refresh, so short epochs converge in fewer gradient steps)"""
+    batch: int = 256
+    """transitions per gradient step (2 × batch observations go through φ)"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    tau: float = 0.05
+    """soft update of the target network after every gradient step: θ̄ ← (1−τ)θ̄ + τθ"""
+    clear_every: int = 2
+    """clear the replay buffer every this many epochs (on-policy value iteration)"""
+    buffer: int = 50_000
+    """replay capacity in transitions (oldest overwritten)"""
+    loss: Literal["mse", "huber"] = "mse"
+    """residual loss: 'mse' = ‖V − y‖², 'huber' = smooth-L1 (β = 1 hop)"""
+    eval_every: int = 20
+    """epochs between graph-planning-success evaluations on the held-out pairs (the learning curve)"""
+    eval_pairs: int = 500
+    """held-out start/goal pairs (fixed seed plan2vec.evaluate.EVAL_SEED)"""
+    eval_min_hops: int = 5
+    """held-out pairs are at least this many graph hops apart"""
+    checkpoint_every: int = 50
+    """epochs between checkpoints (and one at the end)"""
+
+
+@dataclass
+class TrainConfig:
+    """Plan2Vec: local metric, graph and the global metric φ learned by value iteration on planned paths."""
+
+    data: Path
+    """data-set folder (written by collect/)"""
+    out: Path
+    """run folder (runs/<task>/<name>/); every stage whose file is already there is skipped"""
+    reward: Literal["binary", "gt", "local_metric"] = "binary"
+    """hop cost: 'binary' 1 per hop (0 at the goal), 'local_metric' the edge's f, 'gt' simulator state distance (a control)"""
+    variant: Literal["hard", "soft"] = "hard"
+    """'hard' Algorithm 2 (ε-greedy argmin); 'soft' Algorithm 3 (Boltzmann, temperature game.temperature)"""
+    latent_dim: int = 8
+    """d, the dimension of φ"""
+    seed: int = 0
+    """seeds torch, numpy and the games (the local metric has its own seed, --local-metric.seed)"""
+    obs: Literal["image", "state"] = "image"
+    """observations of every stage (also sets --local-metric.obs): 64x64 images (CNN) or ground-truth states (MLP)"""
+    resume: bool = False
+    """continue φ from RUN/checkpoint.pt (step count, optimizer, target network, RNG states)"""
+    device: str = "auto"
+    """'auto', 'cpu' or 'cuda'"""
+    threads: int = 2
+    """torch CPU threads (the reference machine has 2 cores)"""
+    figures: bool = True
+    """write RUN/figures/ (value maps, planned steps, learning curve)"""
+    progress: bool = True
+    """show progress bars"""
+    local_metric: LocalMetricConfig = field(default_factory=LocalMetricConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    net: GlobalMetricConfig = field(default_factory=GlobalMetricConfig)
+    game: PlanningGameConfig = field(default_factory=PlanningGameConfig)
+    vi: ValueIterationConfig = field(default_factory=ValueIterationConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+def _atomic_json(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(o)}")
+
+
+def _atomic_npy(path: Path, a: np.ndarray) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.npy")
+    np.save(tmp, a)
+    os.replace(tmp, path)
+
+
+def _atomic_torch(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _load_average() -> list[float] | None:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return None
+
+
+# ---------------------------------------------------------------------------------------------
+class ValueIteration:
+    """φ, its target copy, the replay buffer and the game loop over one graph (Algorithms 2 and 3).
+
+    node_obs: (N, ...) observations of the graph nodes (uint8 images or float states). trunk: the
+    LocalMetric for GlobalMetricConfig.trunk == 'local_metric' (node_features: its embeddings of the
+    nodes, e.g. graph.embeddings, to skip re-encoding). tables: GraphTables with the reward's normalised
+    edge costs. train_nodes: the nodes games start and end at. eval_pairs: (starts, goals) or None."""
+
+    def __init__(self, node_obs, tables: GraphTables, variant: str, latent_dim: int,
+                 net_cfg: GlobalMetricConfig, game: PlanningGameConfig, vi: ValueIterationConfig, seed: int,
+                 train_nodes: np.ndarray | None = None, eval_pairs=None, eval_tables: GraphTables | None = None,
+                 device: str | torch.device = "auto", trunk=None, node_features: np.ndarray | None = None):
+        if variant not in ("hard", "soft"):
+            raise ValueError(f"variant must be 'hard' or 'soft', got {variant!r}")
+        self.tables, self.variant = tables, variant
+        self.game, self.vi = game, vi
+        self.device = device if isinstance(device, torch.device) else pick_device(device)
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 4242]))
+        self.train_nodes = np.arange(tables.n) if train_nodes is None else np.asarray(train_nodes)
+        if len(node_obs) != tables.n:
+            raise ValueError(f"{len(node_obs)} node observations for a graph of {tables.n} nodes")
+        mean = std = None
+        if net_cfg.trunk == "local_metric":
+            if trunk is None:
+                raise ValueError("GlobalMetricConfig.trunk 'local_metric' needs the local metric (trunk=)")
+            trunk = copy.deepcopy(trunk).to(self.device).eval()
+            feats = node_features if node_features is not None else trunk.encode(node_obs)
+            feats = np.asarray(feats, dtype=np.float32)
+            mean, std = feats[self.train_nodes].mean(0), feats[self.train_nodes].std(0) + 1e-6
+            self.node_inputs = (feats - mean) / std  # φ's head input for every node, computed once
+        elif node_obs.ndim == 2:
+            mean, std = node_obs[self.train_nodes].mean(0), node_obs[self.train_nodes].std(0) + 1e-6
+            self.node_inputs = node_obs
+        else:
+            self.node_inputs = node_obs
+        self.net = GlobalMetric(node_obs.shape[1:], latent_dim, net_cfg, mean, std, trunk).to(self.device)
+        self.target = copy.deepcopy(self.net)
+        self.target.requires_grad_(False)
+        self.opt = torch.optim.Adam(self.net.head_parameters(), lr=vi.lr)
+        self.buffer = ReplayBuffer(vi.buffer, tables.max_degree if variant == "soft" else None)
+        self.eval_pairs = eval_pairs
+        self.eval_tables = eval_tables or tables
+        self.step = 0
+        self.epoch = 0
+        self.wall = 0.0  # seconds spent in value iteration (summed over resumed sessions)
+        self.cache: np.ndarray | None = None
+
+    def node_latents(self, target: bool = False) -> np.ndarray:
+        """φ (or φ_target) of every node, (N, d) float32."""
+        return (self.target if target else self.net).embed_precomputed(self.node_inputs)
+
+    # -- pieces ------------------------------------------------------------------------------
+    def refresh_cache(self) -> np.ndarray:
+        """z = φ_target of every node (the games and the Bellman targets read this)."""
+        self.cache = self.node_latents(target=True)
+        return self.cache
+
+    def play_round(self) -> dict:
+        g = self.game
+        s, goal = sample_pairs(self.rng, g.n_games, self.train_nodes, self.tables.labels)
+        res = play(self.tables, self.cache, s, goal, g.horizon, self.variant, self.rng, g.epsilon, g.temperature)
+        tr = transitions_from_games(self.tables, self.cache, res, self.variant, g.hindsight, self.rng, g.temperature)
+        self.buffer.add(tr)
+        return {"game_reached": float(res.reached.mean()), "game_hops": float(res.hops.mean()), "added": len(tr)}
+
+    def update(self) -> dict:
+        b = self.buffer.sample(self.vi.batch, self.rng)
+        y = torch.as_tensor(bellman_targets(b, self.tables, self.cache, self.game.gamma, self.variant,
+                                              self.game.terminal), device=self.device)
+        self.net.train()
+        z = self.net(self.net.from_precomputed(self.node_inputs[np.concatenate([b.x, b.g])]))
+        v = GlobalMetric.value(z[: len(b)], z[len(b):])
+        loss = F.mse_loss(v, y) if self.vi.loss == "mse" else F.smooth_l1_loss(v, y, beta=1.0)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        with torch.no_grad():  # soft update of the target network; BatchNorm statistics are copied
+            for pt, p in zip(self.target.head_parameters(), self.net.head_parameters()):
+                pt.lerp_(p, self.vi.tau)
+            for (name, bt), b_ in zip(self.target.named_buffers(), self.net.buffers()):
+                if not name.startswith("trunk."):
+                    bt.copy_(b_)
+        self.step += 1
+        return {"loss": float(loss.detach()), "v_mean": float(v.detach().mean()), "target_mean": float(y.mean())}
+
+    def evaluate(self, latents: np.ndarray | None = None, horizon: int | None = None) -> dict:
+        if self.eval_pairs is None:
+            return {}
+        z = self.cache if latents is None else latents
+        s, g = self.eval_pairs[:2]
+        h = horizon or self.game.horizon
+        r = graph_planning_success(None, z, s, g, h, tables=self.eval_tables, avoid_revisits=True)
+        plain = graph_planning_success(None, z, s, g, h, tables=self.eval_tables, avoid_revisits=False)
+        return {"eval_success": r["success"], "eval_mean_steps": r["mean_steps"],
+                "eval_success_plain": plain["success"], "eval_mean_steps_plain": plain["mean_steps"]}
+
+    def run_epoch(self) -> dict:
+        """One epoch: refresh the cache, (maybe) clear the buffer, play, evaluate, update."""
+        t0 = time.time()
+        if self.epoch % max(self.vi.clear_every, 1) == 0:
+            self.buffer.clear()
+        self.refresh_cache()
+        row = {"epoch": self.epoch}
+        row.update(self.play_round())
+        if self.vi.eval_every and self.epoch % self.vi.eval_every == 0:
+            row.update(self.evaluate())
+        stats = []
+        for _ in range(min(self.vi.updates_per_epoch, self.vi.updates - self.step)):
+            stats.append(self.update())
+        for k in ("loss", "v_mean", "target_mean"):
+            row[k] = float(np.mean([s[k] for s in stats])) if stats else float("nan")
+        row["buffer"] = len(self.buffer)
+        row["n_updates"] = len(stats)
+        self.epoch += 1
+        self.wall += time.time() - t0
+        row["step"], row["wall_s"] = self.step, round(self.wall, 2)
+        return row
+
+    # -- checkpoint ----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"version": CHECKPOINT_VERSION, "global_metric": self.net.blob(), "target": self.target.blob(),
+                "optimizer": self.opt.state_dict(), "step": self.step, "epoch": self.epoch, "wall": self.wall,
+                "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+
+    def load_state_dict(self, ckpt: dict) -> None:
+        if ckpt.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint version {ckpt.get('version')} is not {CHECKPOINT_VERSION}")
+        self.net.load_state_dict(GlobalMetric.from_blob(ckpt["global_metric"]).state_dict())
+        self.target.load_state_dict(GlobalMetric.from_blob(ckpt["target"]).state_dict())
+        self.opt.load_state_dict(ckpt["optimizer"])
+        self.step, self.epoch, self.wall = int(ckpt["step"]), int(ckpt["epoch"]), float(ckpt["wall"])
+        self.rng.bit_generator.state = ckpt["rng"]
+        torch.set_rng_state(ckpt["torch_rng"])
+
+
+# ---------------------------------------------------------------------------------------------
+def _reward_tables(graph, ds, reward: str, max_degree: int):
+    node_states = distance = None
+    if reward == "gt":
+        node_states = ds.states[graph.frames]
+        distance = _state_distance(ds)
+    cost, scale = edge_costs(graph.adj, reward, node_states, distance)
+    return GraphTables(graph.adj, cost, max_degree), scale
+
+
+def _state_distance(ds):
+    import sim
+    env = sim.make(ds.task)
+    fn = env.state_distance
+    return fn
+
+
+def _observations(ds, obs: str, frames: np.ndarray) -> np.ndarray:
+    if obs == "image":
+        return np.asarray(ds.images[np.asarray(frames)])
+    if obs == "state":
+        return np.asarray(ds.states[np.asarray(frames)], dtype=np.float32)
+    raise ValueError(f"obs must be 'image' or 'state', got {obs!r}")
+
+
+class NodeObservations:
+    """obs[frames[i]] of a data set as a lazily read, sliceable (N, ...) array (memory-mapped images)."""
+
+    def __init__(self, ds, obs: str, frames: np.ndarray):
+        self._src = ds.images if obs == "image" else ds.states
+        self.frames = np.asarray(frames)
+        self.shape = (len(self.frames),) + tuple(self._src.shape[1:])
+        self.ndim = len(self.shape)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, idx):
+        return np.asarray(self._src[self.frames[idx]])
+
+
+def _trunk_features(lm, graph, node_obs, log, check: int = 64) -> np.ndarray:
+    """The local-metric embeddings of the nodes: graph.embeddings when they are this local metric's
+    (checked on a sample of nodes), else re-encoded."""
+    emb = getattr(graph, "embeddings", None)
+    if emb is not None and emb.shape == (len(node_obs), lm.cfg.embed_dim):
+        idx = np.linspace(0, len(node_obs) - 1, min(check, len(node_obs))).astype(np.int64)
+        fresh = lm.encode(node_obs[idx])
+        if np.allclose(fresh, emb[idx], rtol=1e-3, atol=1e-3 * (1 + float(np.abs(emb).mean()))):
+            return np.asarray(emb, dtype=np.float32)
+        log("graph.npz embeddings differ from the local metric's: re-encoding the nodes")
+    return lm.encode(node_obs)
+
+
+def _stage_local_metric(cfg: TrainConfig, ds, log):
+    from plan2vec.local_metric import LocalMetric, train_local_metric
+    path = cfg.out / "local_metric.pt"
+    if path.exists():
+        log(f"local metric: {path} exists, reusing it")
+        return LocalMetric.load(path, cfg.device), 0.0
+    t0 = time.time()
+    lm = train_local_metric(ds, cfg.local_metric, cfg.out, progress=cfg.progress)
+    return lm, time.time() - t0
+
+
+def _stage_graph(cfg: TrainConfig, ds, lm, log):
+    from plan2vec.graph import Graph, build_graph
+    path = cfg.out / "graph.npz"
+    if path.exists():
+        log(f"graph: {path} exists, reusing it")
+        return Graph.load(path), 0.0
+    t0 = time.time()
+    graph = build_graph(ds, lm, cfg.graph)
+    graph.save(path)
+    return graph, time.time() - t0
+
+
+def _graph_report(graph, ds) -> dict:
+    try:
+        from plan2vec.graph import graph_report
+        return graph_report(graph, ds)
+    except ImportError:  # pragma: no cover
+        return {}
+
+
+def _read_log(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _write_log(path: Path, rows: list[dict], old: list[dict]) -> None:
+    """log.csv, rewritten atomically: the rows of earlier sessions (`old`, when resuming) + this one's."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in old + rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in LOG_FIELDS})
+    os.replace(tmp, path)
+
+
+class _TensorBoard:
+    """TensorBoard scalars only when the tensorboard package is installed (never a dependency)."""
+
+    def __init__(self, logdir: Path):
+        self.w = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.w = SummaryWriter(str(logdir))
+        except Exception:
+            pass
+
+    def add(self, row: dict) -> None:
+        if self.w is not None:
+            for k, v in row.items():
+                if k not in ("step", "epoch") and isinstance(v, (int, float)) and np.isfinite(v):
+                    self.w.add_scalar(k, v, row["step"])
+
+    def close(self) -> None:
+        if self.w is not None:
+            self.w.close()
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run (or resume) the whole pipeline into cfg.out; returns the summary dict."""
+    from tqdm import tqdm
+
+    from collect.dataset import open_dataset
+    from plan2vec.evaluate import EVAL_SEED, heldout_pairs, validation_nodes
+
+    t_start = time.time()
+    load_start = _load_average()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if hasattr(cfg.local_metric, "obs"):
+        cfg.local_metric.obs = cfg.obs
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(exist_ok=True)
+    ckpt_path = out / "checkpoint.pt"
+    if ckpt_path.exists() and not cfg.resume:
+        raise SystemExit(f"error: {ckpt_path} exists; pass --resume to continue it or choose another --out")
+    if cfg.resume and not ckpt_path.exists():
+        raise SystemExit(f"error: --resume but {ckpt_path} does not exist")
+    log = (lambda m: tqdm.write(m)) if cfg.progress else (lambda m: None)
+    ds = open_dataset(cfg.data)
+    _atomic_json(out / "config.json", {"config": asdict(cfg), "data": str(cfg.data), "data_meta": ds.meta,
+                                      "seeds": {"train": cfg.seed, "local_metric": getattr(cfg.local_metric, "seed", None),
+                                                "eval": EVAL_SEED},
+                                      "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:])})
+    lm, t_lm = _stage_local_metric(cfg, ds, log)
+    graph, t_graph = _stage_graph(cfg, ds, lm, log)
+    frames = np.asarray(graph.frames)
+
+    # held-out pairs from validation episodes; games start and end at the other nodes
+    val_nodes, how = validation_nodes(frames, ds.frames("val"), getattr(graph, "embeddings", None), lm,
+                                      lambda: _observations(ds, cfg.obs, ds.frames("val")))
+    tables, cost_scale = _reward_tables(graph, ds, cfg.reward, cfg.game.max_degree)
+    capped = int(np.diff(graph.adj.indptr).max()) > tables.max_degree
+    eval_tables = GraphTables(graph.adj) if capped else tables  # success is scored on the whole graph
+    es, eg, ehops = heldout_pairs(graph.adj, val_nodes, cfg.vi.eval_pairs, EVAL_SEED, cfg.vi.eval_min_hops)
+    train_nodes = np.setdiff1d(np.arange(len(frames)), val_nodes)  # held-out nodes are never starts or goals
+    if cfg.net.trunk == "local_metric":
+        node_obs = NodeObservations(ds, cfg.obs, frames)  # read only where the trunk features must be recomputed
+        feats = _trunk_features(lm, graph, node_obs, log)
+    else:
+        node_obs, feats = _observations(ds, cfg.obs, frames), None  # in RAM: every update reads a batch
+
+    vi = ValueIteration(node_obs, tables, cfg.variant, cfg.latent_dim, cfg.net, cfg.game, cfg.vi, cfg.seed,
+                        train_nodes, (es, eg), eval_tables, cfg.device, trunk=lm, node_features=feats)
+    if cfg.resume:
+        vi.load_state_dict(torch.load(ckpt_path, map_location="cpu", weights_only=False))
+        log(f"resumed at step {vi.step} (epoch {vi.epoch})")
+    tb = _TensorBoard(out / "tensorboard")
+    rows: list[dict] = []
+    old_rows = _read_log(out / "log.csv") if cfg.resume else []
+    bar = tqdm(total=cfg.vi.updates, initial=min(vi.step, cfg.vi.updates), desc=f"value iteration ({cfg.reward}, {cfg.variant})",
+               disable=not cfg.progress, dynamic_ncols=True, unit="step")
+
+    def save_checkpoint():
+        _atomic_torch(ckpt_path, vi.state_dict())
+        vi.net.save(out / "global_metric.pt")
+        _write_log(out / "log.csv", rows, old_rows)
+
+    while vi.step < cfg.vi.updates:
+        before = vi.step
+        row = vi.run_epoch()
+        rows.append(row)
+        tb.add(row)
+        bar.update(vi.step - before)
+        post = {"loss": f"{row['loss']:.3g}", "reached": f"{row['game_reached']:.2f}"}
+        if "eval_success" in row:
+            post["eval"] = f"{row['eval_success']:.3f}"
+        bar.set_postfix(post)
+        if vi.epoch % max(cfg.vi.checkpoint_every, 1) == 0:
+            save_checkpoint()
+    bar.close()
+
+    # final: φ of every node (the online network), the score, files of the contract
+    t_final = time.time()
+    node_latents = vi.node_latents()
+    _atomic_npy(out / "node_latents.npy", node_latents)
+    def score(latents) -> dict:
+        out = {}
+        for key, avoid in (("", True), ("_plain", False)):
+            r = graph_planning_success(None, latents, es, eg, cfg.game.horizon, tables=eval_tables, avoid_revisits=avoid)
+            ok = r["steps"] >= 0
+            out[f"success{key}"] = r["success"]
+            out[f"mean_steps{key}"] = r["mean_steps"]
+            out[f"steps_over_optimal{key}"] = float((r["steps"][ok] / np.maximum(ehops[ok], 1)).mean()) if ok.any() else None
+        return out
+
+    final = score(node_latents)
+    final_row = {"step": vi.step, "epoch": vi.epoch, "wall_s": round(vi.wall, 2), "eval_success": final["success"],
+                 "eval_success_plain": final["success_plain"], "eval_mean_steps": final["mean_steps"]}
+    rows.append(final_row)
+    save_checkpoint()
+    tb.add(final_row)
+    tb.close()
+    state_xy = ds.states[frames][:, :2] if ds.task.startswith("pointmass") else ds.states[frames]
+
+    summary = {
+        "task": ds.task, "data": str(cfg.data), "n_frames": len(ds), "n_nodes": int(len(frames)),
+        "reward": cfg.reward, "variant": cfg.variant, "obs": cfg.obs, "latent_dim": cfg.latent_dim, "seed": cfg.seed,
+        "graph_planning_success": {
+            **final, "n_pairs": int(len(es)), "horizon": cfg.game.horizon, "optimal_hops_mean": float(ehops.mean()),
+            "pairs_from": how, "min_hops": cfg.vi.eval_min_hops, "eval_seed": EVAL_SEED,
+            "definition": "greedy on V over graph neighbours from held-out start nodes; success = the goal or a "
+                          "graph neighbour of it reached within `horizon` hops; 'success' skips visited nodes "
+                          "while an unvisited neighbour exists, 'success_plain' is memoryless greedy",
+            "latents": "node_latents.npy (online φ)"},
+        "reference_state_latents": {**score(np.asarray(state_xy, np.float32)),
+                                    "what": "the same greedy planner with ground-truth positions as latents "
+                                            "(Euclidean heuristic): a yardstick for the graph, not a method"},
+        "steps": vi.step, "epochs": vi.epoch, "final_loss": rows[-2]["loss"] if len(rows) > 1 else None,
+        "cost_scale": cost_scale, "cost_unit": {"binary": "hops", "gt": "state distance", "local_metric": "f"}[cfg.reward],
+        "graph_report": _graph_report(graph, ds),
+        "seconds": {"local_metric": round(t_lm, 1), "graph": round(t_graph, 1),
+                    "value_iteration": round(vi.wall, 1), "final_embed": round(time.time() - t_final, 1)},
+        "machine": {"cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+                    "device": str(vi.device), "load_average_start": load_start, "load_average_end": _load_average(),
+                    "platform": platform.platform()},
+    }
+    if cfg.figures:
+        t_fig = time.time()
+        try:
+            from plan2vec.figures import write_figures
+            write_figures(out, ds, graph, vi.net, node_latents, eval_tables, horizon=cfg.game.horizon)
+        except NotImplementedError as e:  # a task that cannot render arbitrary states
+            log(f"figures skipped: {e}")
+        summary["seconds"]["figures"] = round(time.time() - t_fig, 1)
+    summary["seconds"]["total_this_session"] = round(time.time() - t_start, 1)
+    _atomic_json(out / "summary.json", summary)
+    log(f"graph planning success {final['success']:.3f} (plain greedy {final['success_plain']:.3f}; "
+        f"mean {final['mean_steps']:.1f} hops) -> {out}")
+    return summary
+
+
+def main(argv=None) -> dict:
+    import tyro
+    cfg = tyro.cli(TrainConfig, args=argv)
+    return train(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,325 @@
+"""Closed-loop evaluation: fixed episodes, scoring, planners, servos, and the CLI end to end.
+
+Numbers that must hold: the oracle planner with the oracle servo reaches ≥ 95% on pointmass-open
+(scoring, episodes and servo are sound), random is far below, the episode set is identical when
+regenerated, and planners over a "latent = state" fake run (a test fixture, never product code) reach
+their goals.
+"""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sim
+from collect.core import CollectConfig, collect
+from collect.dataset import open_dataset
+from eval import episodes as E
+from eval.closed_loop import ClosedLoopConfig, evaluate
+from eval.models import GraphView, RunModels, faiss_search
+from eval.oracle_graph import ground_truth_graph
+from eval.planners import GOAL, GreedyPlanner, InterpPlanner, RandomPlanner, ShortestPathPlanner
+from eval.scoring import EpisodeTracker, bootstrap_ci, summarise
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = ROOT / "eval" / "closed_loop.py"
+
+
+@pytest.fixture(scope="session")
+def open_ds(tmp_path_factory):
+    out = collect(CollectConfig(task="pointmass-open", n=5000, seed=3), out=tmp_path_factory.mktemp("ev") / "open",
+                  progress=False)
+    return open_dataset(out)
+
+
+# ---- episodes ------------------------------------------------------------------------------
+@pytest.mark.parametrize("task", ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms"])
+def test_episode_files_follow_the_protocol(task):
+    es = E.load(task)
+    env = sim.make(task)
+    assert es.seed == E.eval_seed(task) and es.seed >= E.EVAL_SEED_BASE  # never a collection seed (small ints)
+    assert len(es.episodes) == 100 and [e.id for e in es.episodes] == list(range(100))
+    for e in es.episodes:
+        s, g = np.asarray(e.start["state"]), np.asarray(e.goal_state)
+        assert env.free_space(s[:2]) and env.free_space(g[:2])
+        assert e.optimal >= 0.15 and abs(e.optimal - env.geodesic(s, g)) < 1e-9
+        assert e.budget == 100
+    # starts and goals spread over the arena, not a corner
+    xy = np.array([e.start["state"][:2] for e in es.episodes])
+    assert xy.std(0).min() > 0.1
+
+
+def test_episodes_regenerate_identically_and_images_match():
+    es = E.load("pointmass-cmaze")
+    assert E.verify(es, n=8) == []  # same states, specs, lengths and goal-image hashes
+    a, b = E.generate("pointmass-cmaze", n=8), E.generate("pointmass-cmaze", n=8)
+    assert a.fingerprint() == b.fingerprint()
+    assert a.episodes == es.episodes[:8]
+
+
+def test_episode_load_errors_name_the_file(tmp_path):
+    with pytest.raises(E.EpisodeError, match="no evaluation episodes"):
+        E.load("pointmass-open", path=tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(E.EpisodeError, match="bad.json"):
+        E.load("pointmass-open", path=bad)
+
+
+# ---- scoring -------------------------------------------------------------------------------
+def test_tracker_spl_steps_and_improvement():
+    tr = EpisodeTracker(task="pointmass-open", optimal=0.2, budget=10, start_state=np.zeros(4), start_distance=0.3)
+    tr.start({"success": False})
+    for x in (0.1, 0.2, 0.25):  # a path of 0.1 + 0.1 + 0.05 = 0.25 m
+        tr.step({"state": np.array([x, 0, 0, 0]), "distance": 0.3 - x, "success": 0.3 - x < 0.04})
+    assert not tr.done
+    tr.step({"state": np.array([0.28, 0, 0, 0]), "distance": 0.02, "success": True})
+    r = tr.record()
+    assert r["success"] and tr.done and r["steps"] == 4
+    assert r["path_length"] == pytest.approx(0.28)
+    assert r["spl"] == pytest.approx(0.2 / 0.28)
+    assert r["improvement"] == pytest.approx((0.3 - 0.02) / 0.3)
+    # a failure has SPL 0, and a path shorter than optimal caps SPL at 1
+    f = EpisodeTracker(task="rope", optimal=3, budget=2, start_state=np.zeros(4), start_distance=0.1)
+    f.start({"success": False})
+    for _ in range(2):
+        f.step({"state": np.zeros(4), "distance": 0.08, "success": False})
+    assert f.done and f.record()["spl"] == 0 and f.record()["path_length"] == 2
+    assert f.record()["improvement"] == pytest.approx(0.2)
+
+
+def _naive_hierarchical(groups, n_boot, seed):
+    rng = np.random.default_rng(seed)
+    stats = []
+    for _ in range(n_boot):
+        picks = rng.integers(0, len(groups), len(groups))
+        vals = np.concatenate([rng.choice(groups[k], size=len(groups[k])) for k in picks])
+        stats.append(vals.mean())
+    return np.quantile(stats, [0.025, 0.975])
+
+
+def test_bootstrap_matches_direct_computation():
+    rng = np.random.default_rng(1)
+    groups = [rng.random(60) < p for p in (0.5, 0.6, 0.8)]
+    mean, lo, hi = bootstrap_ci(groups, n_boot=4000, seed=0)
+    assert mean == pytest.approx(np.concatenate(groups).mean())
+    dlo, dhi = _naive_hierarchical(groups, 4000, 123)
+    assert abs(lo - dlo) < 0.025 and abs(hi - dhi) < 0.025
+    # pooled (non-hierarchical) bootstrap of a proportion ≈ the normal interval p ± 1.96 sqrt(p(1-p)/n)
+    x = rng.random(400) < 0.7
+    m, lo, hi = bootstrap_ci([x], n_boot=4000, seed=0, hierarchical=False)
+    half = 1.96 * np.sqrt(m * (1 - m) / len(x))
+    assert abs((hi - lo) / 2 - half) < 0.01
+    assert bootstrap_ci([[np.nan]])[0] != bootstrap_ci([[np.nan]])[0]  # NaN when nothing is finite
+
+
+# ---- planners on a fixture graph -----------------------------------------------------------
+def _grid_graph(n=15):
+    """n×n 4-connected grid; node latent = its (x, y) (a perfect global metric for this graph)."""
+    import scipy.sparse as sp
+    idx = np.arange(n * n).reshape(n, n)
+    a = np.r_[idx[:, :-1].ravel(), idx[:-1, :].ravel()]
+    b = np.r_[idx[:, 1:].ravel(), idx[1:, :].ravel()]
+    adj = sp.coo_matrix((np.ones(2 * len(a)), (np.r_[a, b], np.r_[b, a])), shape=(n * n,) * 2).tocsr()
+    xy = np.stack(np.unravel_index(np.arange(n * n), (n, n)), 1).astype(np.float32)
+    return GraphView(adj=adj, frames=np.arange(n * n)), xy
+
+
+def _walk(planner, start, goal, limit=100):
+    planner.begin(goal)
+    node, path = start, [start]
+    for _ in range(limit):
+        nxt = planner.next(node)
+        if nxt == GOAL:
+            return path + [goal]
+        node = nxt
+        path.append(node)
+    return path
+
+
+@pytest.mark.parametrize("make,hops", [
+    (lambda g, z: GreedyPlanner(g, z, "plan2vec-greedy"), (28, 28)),
+    (lambda g, z: ShortestPathPlanner(g, "dijkstra"), (28, 28)),
+    (lambda g, z: InterpPlanner(g, z, step=1.0), (14, 16)),  # snaps along the diagonal: not graph hops
+])
+def test_planners_follow_shortest_paths_on_a_grid(make, hops):
+    g, z = _grid_graph()
+    path = _walk(make(g, z), 0, 15 * 15 - 1)
+    assert path[-1] == 15 * 15 - 1
+    n = len(dict.fromkeys(path)) - 1  # distinct waypoints after the start
+    assert hops[0] <= n <= hops[1], path  # Manhattan distance 28: every greedy/Dijkstra step makes progress
+
+
+def test_dijkstra_goes_round_a_wall_where_greedy_euclid_gets_stuck():
+    import scipy.sparse as sp
+    g, z = _grid_graph(9)
+    A = g.adj.tolil()
+    wall = [np.ravel_multi_index((4, c), (9, 9)) for c in range(0, 8)]  # row 4 blocked except column 8
+    for w in wall:
+        for nb in list(A.rows[w]):
+            A[w, nb] = 0
+            A[nb, w] = 0
+    adj = sp.csr_matrix(A)
+    adj.eliminate_zeros()
+    g = GraphView(adj=adj, frames=g.frames)
+    start, goal = np.ravel_multi_index((2, 0), (9, 9)), np.ravel_multi_index((6, 0), (9, 9))
+    path = _walk(ShortestPathPlanner(g, "dijkstra"), start, goal)
+    assert path[-1] == goal and len(path) - 1 == 2 + 8 + 8 + 2  # round the end of the wall
+    greedy = _walk(GreedyPlanner(g, z, "plan2vec-greedy"), start, goal, limit=40)
+    assert greedy[-1] != goal  # Euclidean latents are not a cost-to-go in a maze
+
+
+def test_min_separation_chains_past_near_duplicates():
+    g, z = _grid_graph()
+    sep = lambda c, nodes: np.linalg.norm(z[np.asarray(nodes)] - z[c], axis=1)
+    p = ShortestPathPlanner(g, "dijkstra", separation=sep, min_separation=2.5)
+    p.begin(14)
+    assert p.next(0) == 3  # three hops chained to be ≥ 2.5 away
+    r = RandomPlanner(g, seed=0)
+    r.begin(224)
+    assert all(g.is_neighbour(5, r.next(5)) for _ in range(20))
+
+
+# ---- closed loop with the oracle ----------------------------------------------------------
+def _run_cli(args, timeout=900):
+    r = subprocess.run([sys.executable, str(CLI)] + args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):
+    res = tmp_path / "results"
+    out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
+                    "--data", str(open_ds.root), "--results", str(res), "--gifs", "1", "--no-progress"])
+    recs = {m: [json.loads(l) for l in (res / "pointmass-open" / f"{m}--oracle--seed0.jsonl").read_text().splitlines()]
+            for m in ("oracle", "random")}
+    assert len(recs["oracle"]) == 100
+    so = np.mean([r["success"] for r in recs["oracle"]])
+    sr = np.mean([r["success"] for r in recs["random"]])
+    assert so >= 0.95, so
+    assert sr <= 0.3 and so - sr >= 0.6, (so, sr)
+    o = recs["oracle"]
+    assert all(r["graph"] == "ground-truth" and r["servo"] == "oracle" for r in o)
+    assert np.mean([r["spl"] for r in o]) > 0.8
+    assert all(r["steps"] <= 100 and (r["final_distance"] < 0.04) == r["success"] for r in o)
+    assert all(r["goal_image_match"] for r in o)
+    assert all(len(r["plan_ms_all"]) == r["steps"] for r in o)
+    summary = json.loads((res / "pointmass-open" / "oracle--oracle--seed0.summary.json").read_text())
+    assert summary["success"] == pytest.approx(so) and summary["config"]["methods"] == ["oracle", "random"]
+    assert (res / "pointmass-open" / "gifs" / "oracle--oracle--seed0--ep0.gif").stat().st_size > 1000
+    assert "| oracle | oracle |" in out.stdout
+    # a second call reuses the complete result files
+    again = _run_cli(["--methods", "oracle", "--servos", "oracle", "--references", "--no-prepare",
+                      "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--no-progress"])
+    assert "reusing it" in again.stdout
+
+
+# ---- a "latent = state" fake run (test fixture only) --------------------------------------
+def _centroid_positions(env, images):
+    """Position of the (orange) mass from its pixels: the fixture's stand-in for learned encoders."""
+    imgs = np.asarray(images).astype(np.int32)
+    mask = (imgs[..., 0] > 150) & (imgs[..., 0] > imgs[..., 2] + 60)
+    rows, cols = np.mgrid[0:imgs.shape[1], 0:imgs.shape[2]]
+    n = np.maximum(mask.sum((1, 2)), 1)
+    col = (mask * (cols + 0.5)).sum((1, 2)) / n
+    row = (mask * (rows + 0.5)).sum((1, 2)) / n
+    p0, p1 = env.world_to_pixel(np.zeros(2)), env.world_to_pixel(np.array([0.1, 0.1]))
+    sx, sy = (p1 - p0) / 0.1
+    return np.stack([(col - p0[0]) / sx, (row - p0[1]) / sy], 1).astype(np.float32)
+
+
+def fake_run(env, ds, scale=0.02):
+    """RunModels whose encoders read the position off the image: embedding = φ = VAE z = position / scale."""
+    frames = ds.frames("train")
+    gt = ground_truth_graph(env, ds, frames)
+    emb = np.asarray(ds.states[frames][:, :2] / scale, dtype=np.float32)
+    coo = gt.adj.tocoo()
+    import scipy.sparse as sp
+    f = np.linalg.norm(emb[coo.row] - emb[coo.col], axis=1) + 1e-6
+    graph = GraphView(adj=sp.csr_matrix((f, (coo.row, coo.col)), shape=gt.adj.shape), frames=frames, embeddings=emb)
+    enc = lambda obs: _centroid_positions(env, obs) / scale
+    return RunModels(graph=graph, local_encode=enc, local_score=lambda a, b: np.linalg.norm(a - b, axis=1),
+                     neighbour_threshold=1.5, search=faiss_search(emb), node_latents=emb, global_embed=enc,
+                     vae_encode=enc, vae_node_latents=emb, variant={"reward": "binary", "seed": 0},
+                     step_scale=gt.step_scale / scale)
+
+
+def test_centroid_fixture_reads_positions(open_ds):
+    env = sim.make("pointmass-open")
+    idx = np.arange(0, len(open_ds), 97)
+    err = np.linalg.norm(_centroid_positions(env, open_ds.images[idx]) - open_ds.states[idx][:, :2], axis=1)
+    assert np.median(err) < 0.008  # under a pixel (0.0106 m), far under the 0.04 success radius
+
+
+def test_learned_planners_with_fake_run_and_oracle_servo(open_ds, tmp_path):
+    env = sim.make("pointmass-open")
+    models = fake_run(env, open_ds)
+    cfg = ClosedLoopConfig(methods=("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae"), servos=("oracle",),
+                           references=(), episodes=25, results=tmp_path, gifs=0, progress=False, name="fake")
+    out = {s["method"]: s for s in evaluate(cfg, open_ds.root, None, None, models=models)}
+    for m in ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae"):
+        assert out[m]["success"] >= 0.9, (m, out[m]["success"])
+        assert out[m]["records"][0]["graph"] == "local-metric"
+    # greedy costs the degree per decision, Dijkstra a whole search
+    assert out["plan2vec-greedy"]["plan_ms_per_decision_median"] < out["dijkstra"]["plan_ms_per_decision_median"]
+    assert (tmp_path / "pointmass-open" / "dijkstra--oracle--fake.jsonl").exists()
+
+
+# ---- rope (PyBullet) -----------------------------------------------------------------------
+def _rope_available():
+    try:
+        sim.make("rope").close()
+        return True
+    except Exception:
+        return False
+
+
+@pytest.mark.skipif(not _rope_available(), reason="the rope task (PyBullet) is not available")
+def test_rope_episodes_and_closed_loop_through_the_task_api(tmp_path):
+    env = sim.make("rope")
+    es = E.generate("rope", n=2, env=env)
+    assert E.generate("rope", n=1, env=env).episodes[0] == es.episodes[0]  # deterministic
+    for e in es.episodes:
+        m = e.extra["goal_moves"]
+        assert 2 <= m <= 6 and e.budget == 3 * m and e.optimal == m
+        assert e.start_distance >= 2 * env.success_threshold
+        assert E.image_sha256(E.goal_image(env, e)) == e.goal_image_sha256  # the goal spec replays exactly
+    ds = open_dataset(collect(CollectConfig(task="rope", n=25, seed=5), out=tmp_path / "rope", progress=False))
+    cfg = ClosedLoopConfig(task="rope", methods=("oracle",), servos=("oracle",), references=(),
+                           results=tmp_path / "res", gifs=1, progress=False)
+    out = {s["method"]: s for s in evaluate(cfg, ds.root, None, None, episode_set=es)}
+    for s in out.values():
+        for r in s["records"]:
+            assert r["steps"] <= r["budget"]
+            assert r["success"] == (r["final_distance"] < env.success_threshold) or r["invalid"]
+            assert np.isfinite(r["improvement"]) and r["path_length"] == r["steps"]
+    # the oracle controller toward the waypoints' states brings the rope closer to its goal
+    assert np.mean([r["improvement"] for r in out["oracle"]["records"]]) > 0.2
+    assert (tmp_path / "res" / "rope" / "gifs" / "oracle--oracle--seed0--ep0.gif").exists()
+
+
+# ---- end to end through the CLI -------------------------------------------------------------
+def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
+    """Collect, train (tiny budgets), train the inverse model, evaluate every method: the files and
+    fields the leaderboard needs exist, every record names its servo, timings are recorded."""
+    res = tmp_path / "results"
+    out = _run_cli(["--data", str(tmp_path / "data"), "--frames", "1500", "--run", str(tmp_path / "run"),
+                    "--train-args=--local-metric.steps 60 --vi.updates 50 --no-figures", "--vae-args=--steps 20",
+                    "--inverse.steps", "40", "--episodes", "2", "--gifs", "1", "--results", str(res), "--no-progress"],
+                   timeout=1200)
+    for f in ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy", "vae.pt", "inverse_model.pt"):
+        assert (tmp_path / "run" / f).exists(), f
+    task = res / "pointmass-open"
+    for m in ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random"):
+        recs = [json.loads(l) for l in (task / f"{m}--learned--seed0.jsonl").read_text().splitlines()]
+        assert len(recs) == 2 and all(r["servo"] == "learned" and r["method"] == m for r in recs)
+        assert all(len(r["plan_ms_all"]) == r["decisions"] == r["steps"] for r in recs)
+        assert all(r["data_frames"] == 1500 and r["code_version"] for r in recs)
+        assert recs[0]["graph"] == ("ground-truth" if m == "oracle" else "local-metric")
+    assert (task / "oracle--oracle--seed0.jsonl").exists()
+    assert (task / "gifs" / "plan2vec-greedy--learned--seed0--ep0.gif").exists()
+    timing = json.loads((task / "closed_loop--seed0.timing.json").read_text())
+    assert {"collect", "train", "vae", "inverse_model", "evaluate"} <= set(timing["seconds"])
+    assert "| plan2vec-greedy | learned |" in out.stdout

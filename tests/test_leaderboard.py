@@ -1,0 +1,113 @@
+"""Leaderboard aggregation on fixture result files: intervals equal a direct computation, every row
+names task, method, servo, seeds, data-set size and code version; md/csv/json/plots are written."""
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eval.common import write_jsonl
+from eval.leaderboard import build, load_results, tag_of
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _records(task, method, servo, name, seed, success, rng, frames=20000):
+    out = []
+    for i, s in enumerate(success):
+        plan = list(np.round(rng.uniform(0.01, 0.03, 5), 4))
+        out.append({"task": task, "method": method, "servo": servo, "name": name, "seed": seed, "episode": i,
+                    "episodes_version": 1, "graph": "local-metric", "n_nodes": 18000, "data_frames": frames,
+                    "code_version": "abc1234", "variant": {"reward": "binary"},
+                    "success": bool(s), "spl": float(s) * 0.8, "steps": 20 if s else 100,
+                    "final_distance": 0.03 if s else 0.2, "improvement": 0.9 if s else 0.1,
+                    "plan_ms": {"mean": float(np.mean(plan))}, "localise_ms": {"mean": 0.3}, "plan_ms_all": plan})
+    return out
+
+
+@pytest.fixture()
+def fixture_results(tmp_path):
+    rng = np.random.default_rng(0)
+    truth = {}
+    for method, p in (("plan2vec-greedy", 0.9), ("dijkstra", 0.95), ("random", 0.1)):
+        per_seed = []
+        for seed in (0, 1, 2):
+            s = rng.random(40) < p
+            per_seed.append(s)
+            write_jsonl(tmp_path / "res" / "pointmass-open" / f"{method}--learned--seed{seed}.jsonl",
+                        _records("pointmass-open", method, "learned", f"seed{seed}", seed, s, rng))
+        truth[method] = per_seed
+    # an ablation row: soft value iteration, two seeds
+    for seed in (0, 1):
+        s = rng.random(40) < 0.5
+        write_jsonl(tmp_path / "res" / "pointmass-open" / f"plan2vec-greedy--learned--seed{seed}-soft.jsonl",
+                    _records("pointmass-open", "plan2vec-greedy", "learned", f"seed{seed}-soft", seed, s, rng))
+    return tmp_path, truth
+
+
+def _direct_ci(groups, n_boot=4000, seed=7):
+    """Hierarchical percentile bootstrap written out plainly: seeds, then episodes within seeds."""
+    rng = np.random.default_rng(seed)
+    stats = np.empty(n_boot)
+    for b in range(n_boot):
+        seeds = rng.integers(0, len(groups), len(groups))
+        stats[b] = np.concatenate([rng.choice(groups[k], len(groups[k])) for k in seeds]).mean()
+    return np.quantile(stats, [0.025, 0.975])
+
+
+def test_intervals_match_direct_computation(fixture_results):
+    root, truth = fixture_results
+    rows = build(root / "res", root / "lb", n_boot=4000)
+    by = {(r["method"], r["ablation"]): r for r in rows}
+    for method, groups in truth.items():
+        r = by[(method, "default")]
+        g = [x.astype(float) for x in groups]
+        assert r["success"]["mean"] == pytest.approx(np.concatenate(g).mean())
+        lo, hi = _direct_ci(g)
+        assert abs(r["success"]["lo"] - lo) < 0.02 and abs(r["success"]["hi"] - hi) < 0.02, (method, r["success"], lo, hi)
+        assert r["success"]["per_seed"] == pytest.approx([x.mean() for x in g])
+        # steps on success: failures excluded
+        assert r["steps_success"]["mean"] == pytest.approx(20.0)
+        assert r["seeds"] == [0, 1, 2] and r["data_frames"] == [20000] and r["code_version"] == ["abc1234"]
+    assert by[("plan2vec-greedy", "soft")]["seeds"] == [0, 1]
+
+
+def test_files_name_every_row(fixture_results):
+    root, _ = fixture_results
+    build(root / "res", root / "lb", n_boot=500)
+    md = (root / "lb" / "leaderboard.md").read_text()
+    assert "### pointmass-open" in md and "### pointmass-open — ablations" in md
+    line = next(l for l in md.splitlines() if l.startswith("| dijkstra | learned |"))
+    assert "0,1,2" in line and "20000" in line and "abc1234" in line
+    rows = list(csv.DictReader(open(root / "lb" / "leaderboard.csv")))
+    assert len(rows) == 4 and {r["ablation"] for r in rows} == {"default", "soft"}
+    assert all(r["task"] and r["method"] and r["servo"] and r["seeds"] and r["code_version"] for r in rows)
+    js = json.loads((root / "lb" / "leaderboard.json").read_text())
+    assert len(js["rows"]) == 4 and "bootstrap" in js["meta"]["interval"]
+    for png in ("success.png", "success_vs_time.png"):
+        size = (root / "lb" / png).stat().st_size
+        assert 2000 < size < 200_000
+
+
+def test_tags_and_duplicate_seeds(tmp_path):
+    assert tag_of("seed3") == "" and tag_of("seed0-rgt-soft") == "rgt-soft" and tag_of("fake") == "fake"
+    rng = np.random.default_rng(0)
+    recs = _records("pointmass-open", "vae", "learned", "seed0", 0, [True], rng)
+    write_jsonl(tmp_path / "pointmass-open" / "vae--learned--seed0.jsonl", recs)
+    write_jsonl(tmp_path / "pointmass-open" / "vae--learned--seed0-copy.jsonl",
+                [{**r, "name": "seed0"} for r in recs])
+    with pytest.raises(ValueError, match="appears twice"):
+        load_results(tmp_path)
+
+
+def test_cli_builds_the_tables(fixture_results):
+    root, _ = fixture_results
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "leaderboard.py"), "--results", str(root / "res"),
+                        "--out", str(root / "cli"), "--n-boot", "300"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| plan2vec-greedy | learned |" in r.stdout
+    assert (root / "cli" / "leaderboard.csv").exists()

@@ -1,0 +1,250 @@
+"""Planning game, value iteration and the trainer CLI: numbers that must hold, not just "it ran".
+
+Most tests use a ground-truth graph over a small open-room data set (temporal edges + nearby positions)
+and φ on states, so they check the value iteration itself in seconds; one CLI run goes through images.
+"""
+import csv
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from collect.core import CollectConfig, collect
+from collect.dataset import open_dataset
+from plan2vec.evaluate import heldout_pairs
+from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
+from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, edge_costs,
+                                    graph_planning_success, play, sample_pairs, transitions_from_games)
+from plan2vec.train import ValueIteration, ValueIterationConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+STATE_NET = GlobalMetricConfig(trunk="cnn", mlp_hidden=(128, 128))  # φ = MLP on states (trunk 'cnn' = from raw inputs)
+
+
+class StateGraph:
+    """A ground-truth graph for tests: consecutive frames + pairs within `radius` in position (≤ k each)."""
+
+    def __init__(self, ds, radius: float = 0.03, k: int = 12):
+        xy = ds.states[:, :2].astype(np.float64)
+        n = len(xy)
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        nn = np.argsort(d, 1)[:, :k]
+        rows = np.repeat(np.arange(n), k)
+        cols = nn.ravel()
+        keep = d[rows, cols] < radius
+        rows, cols = rows[keep], cols[keep]
+        same = (ds.episode_id[1:] == ds.episode_id[:-1])
+        t = np.flatnonzero(same)
+        rows, cols = np.r_[rows, t], np.r_[cols, t + 1]
+        vals = d[rows, cols] / radius + 0.05  # a stand-in for the local metric's f
+        a = sp.coo_matrix((np.r_[vals, vals], (np.r_[rows, cols], np.r_[cols, rows])), shape=(n, n)).tocsr()
+        a.data = np.minimum(a.data, 2.0)  # duplicates were summed
+        self.adj, self.frames = a, np.arange(n)
+
+
+@pytest.fixture(scope="session")
+def small_ds(tmp_path_factory):
+    out = collect(CollectConfig(task="pointmass-open", n=3000, seed=0), out=tmp_path_factory.mktemp("plan") / "ds",
+                  progress=False)
+    return open_dataset(out)
+
+
+@pytest.fixture(scope="session")
+def state_graph(small_ds):
+    return StateGraph(small_ds)
+
+
+@pytest.fixture(scope="session")
+def pairs(small_ds, state_graph):
+    val = small_ds.frames("val")
+    s, g, hops = heldout_pairs(state_graph.adj, val, n=200, min_hops=5)
+    return s, g, hops, np.setdiff1d(np.arange(len(small_ds)), val)
+
+
+def _vi(ds, graph, pairs, reward="binary", variant="hard", updates=600, seed=0, **game):
+    import sim
+    states = ds.states[graph.frames]
+    cost, _ = edge_costs(graph.adj, reward, states, sim.make(ds.task).state_distance)
+    tables = GraphTables(graph.adj, cost)
+    s, g, _, train_nodes = pairs
+    return ValueIteration(states, tables, variant, 8, STATE_NET, PlanningGameConfig(**game),
+                          ValueIterationConfig(updates=updates, eval_every=0), seed, train_nodes, (s, g), device="cpu")
+
+
+def _train(vi):
+    import torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a small MLP: one thread is as fast, and never spins against other jobs
+    try:
+        rows = []
+        while vi.step < vi.vi.updates:
+            rows.append(vi.run_epoch())
+        return rows
+    finally:
+        torch.set_num_threads(threads)
+
+
+# ---------------------------------------------------------------------------------------------
+def test_graph_planning_success_on_a_chain():
+    n = 10  # chain 0-1-...-9: the goal's neighbourhood is reached |s - g| - 1 hops from the start
+    a = sp.diags([np.ones(n - 1), np.ones(n - 1)], [1, -1], shape=(n, n)).tocsr()
+    z = np.arange(n, dtype=np.float32)[:, None]
+    r = graph_planning_success(a, z, [0, 9, 2], [9, 0, 7], horizon=20)
+    assert r["success"] == 1.0 and r["steps"].tolist() == [8, 8, 4]
+    # a value that points the wrong way from node 4 (a local minimum) fails plain greedy, not the no-revisit one
+    bad = z.copy()
+    bad[3] = 10.0
+    plain = graph_planning_success(a, bad, [4], [0], horizon=20, avoid_revisits=False)
+    assert plain["success"] == 0.0 and plain["steps"].tolist() == [-1]
+    # no revisits: 4→5…9 (dead end: revisits allowed again) →8…4 →3→2→1, next to the goal after 13 hops
+    r = graph_planning_success(a, bad, [4], [0], horizon=30, avoid_revisits=True)
+    assert r["success"] == 1.0 and r["steps"].tolist() == [13]
+    assert graph_planning_success(a, z, [0], [9], horizon=7)["success"] == 0.0  # horizon too short
+    assert graph_planning_success(a, z, [0], [9], horizon=8)["mean_steps"] == 8.0
+
+
+def test_tables_lookup_reached_and_costs(state_graph, small_ds):
+    import sim
+    cost, scale = edge_costs(state_graph.adj, "gt", small_ds.states, sim.make("pointmass-open").state_distance)
+    t = GraphTables(state_graph.adj, cost)
+    a = state_graph.adj
+    i = 10
+    nb = a.indices[a.indptr[i]:a.indptr[i + 1]]
+    hit, c = t.lookup(np.full(len(nb), i), nb)
+    raw = np.linalg.norm(small_ds.states[nb, :2] - small_ds.states[i, :2], axis=1)
+    assert hit.all() and np.allclose(c * scale, np.maximum(raw, 0.05 * scale), rtol=1e-4)  # floored at 0.05 mean hops
+    assert abs(cost.data.mean() - 1) < 0.05  # normalised to mean 1 (before the floor)
+    far = np.argmax(np.linalg.norm(small_ds.states[:, :2] - small_ds.states[i, :2], axis=1))
+    assert not t.is_edge([i], [far])[0] and t.reached([i], [i])[0] and t.reached([i], [nb[0]])[0]
+    assert set(t.nbr[i][t.valid[i]].tolist()) == set(nb.tolist())
+
+
+def test_hindsight_goals_are_later_path_nodes(state_graph, small_ds):
+    t = GraphTables(state_graph.adj)
+    rng = np.random.default_rng(0)
+    z = small_ds.states[:, :2].astype(np.float32)
+    s, g = sample_pairs(rng, 32, np.arange(t.n), t.labels)
+    res = play(t, z, s, g, 40, "hard", rng, epsilon=0.1)
+    tr = transitions_from_games(t, z, res, "hard", 4, rng)
+    n_orig = int(res.path_len.sum())
+    assert len(tr) > n_orig  # relabelled transitions were added
+    assert np.all(tr.x != tr.g)
+    assert np.array_equal(tr.done, t.reached(tr.xs, tr.g))
+    assert t.is_edge(tr.x, tr.xs).all()  # every stored step is a graph edge
+    later = {(int(p[i]), int(p[j])) for p, L in zip(res.paths, res.path_len) for i in range(L) for j in range(i + 1, L + 1)}
+    assert all((int(x), int(goal)) in later for x, goal in zip(tr.x[n_orig:], tr.g[n_orig:]))
+    buf = ReplayBuffer(100)
+    buf.add(tr)
+    assert len(buf) == 100  # ring buffer keeps the newest
+    buf.clear()
+    assert len(buf) == 0
+
+
+def test_soft_variant_with_zero_temperature_matches_hard(state_graph, small_ds):
+    t = GraphTables(state_graph.adj)
+    z = np.random.default_rng(1).normal(size=(t.n, 8)).astype(np.float32)  # any latents will do
+    zt = np.random.default_rng(2).normal(size=(t.n, 8)).astype(np.float32)
+    s, g = sample_pairs(np.random.default_rng(3), 64, np.arange(t.n), t.labels)
+    hard = play(t, z, s, g, 30, "hard", np.random.default_rng(4), epsilon=0.0)
+    soft = play(t, z, s, g, 30, "soft", np.random.default_rng(4), temperature=1e-9)
+    assert np.array_equal(hard.paths, soft.paths)  # same choices
+    th = transitions_from_games(t, z, hard, "hard", 3, np.random.default_rng(5))
+    ts = transitions_from_games(t, z, soft, "soft", 3, np.random.default_rng(5), temperature=1e-9)
+    assert np.array_equal(th.x, ts.x) and np.array_equal(th.g, ts.g)
+    yh = bellman_targets(th, t, zt, 0.99, "hard")
+    ys = bellman_targets(ts, t, zt, 0.99, "soft")
+    np.testing.assert_allclose(ys, yh, rtol=1e-5, atol=1e-5)  # same targets
+    warm = transitions_from_games(t, z, soft, "soft", 3, np.random.default_rng(5), temperature=5.0)
+    assert np.abs(bellman_targets(warm, t, zt, 0.99, "soft") - yh).mean() > 0.1  # a real temperature differs
+
+
+def test_trained_phi_beats_untrained_by_a_wide_margin(small_ds, state_graph, pairs):
+    vi = _vi(small_ds, state_graph, pairs, "binary", updates=800)
+    before = vi.evaluate(vi.node_latents())
+    rows = _train(vi)
+    after = vi.evaluate(vi.node_latents())
+    print("untrained", before, "trained", after)
+    assert after["eval_success_plain"] >= before["eval_success_plain"] + 0.4, (before, after)
+    assert after["eval_success"] >= 0.9 and after["eval_success"] >= before["eval_success"] + 0.3
+    assert rows[-1]["v_mean"] > 3 * rows[0]["v_mean"]  # values grew from ~0 towards hop counts
+
+
+@pytest.mark.parametrize("reward,variant", [("gt", "hard"), ("local_metric", "hard"), ("binary", "soft")])
+def test_every_reward_and_the_soft_variant_train(small_ds, state_graph, pairs, reward, variant):
+    vi = _vi(small_ds, state_graph, pairs, reward, variant, updates=500)
+    before = vi.evaluate(vi.node_latents())["eval_success_plain"]
+    rows = _train(vi)
+    after = vi.evaluate(vi.node_latents())["eval_success_plain"]
+    print(reward, variant, before, after, rows[0]["loss"], rows[-1]["loss"])
+    assert after >= before + 0.35, (before, after)
+    assert np.isfinite([r["loss"] for r in rows]).all()
+
+
+def test_global_metric_save_load_round_trip(tmp_path, small_ds):
+    net = GlobalMetric((4,), 6, STATE_NET, small_ds.states.mean(0), small_ds.states.std(0) + 1e-6)
+    net.save(tmp_path / "gm.pt")
+    again = GlobalMetric.load(tmp_path / "gm.pt", "cpu")
+    x = small_ds.states[:50]
+    np.testing.assert_allclose(again.embed(x), net.embed(x), atol=1e-6)
+    assert again.embed(x).shape == (50, 6) and again.embed(x).dtype == np.float32
+    with pytest.raises(ValueError, match="needs the LocalMetric"):
+        GlobalMetric((64, 64, 3), 8, GlobalMetricConfig(trunk="local_metric"))
+
+
+def _cli(args, timeout=600):
+    cmd = [sys.executable, "-m", "plan2vec.train", *map(str, args), "--no-progress"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    return r
+
+
+TINY = ["--local-metric.steps", "60", "--local-metric.val-pairs", "500", "--vi.eval-pairs", "100",
+        "--vi.eval-every", "2"]
+
+
+def test_cli_image_run_writes_the_run_folder_contract(small_ds, tmp_path):
+    run = tmp_path / "run"
+    _cli(["--data", small_ds.root, "--out", run, "--reward", "local_metric", "--variant", "soft",
+          "--latent-dim", "5", "--vi.updates", "30", *TINY])
+    for f in ("config.json", "local_metric.pt", "local_metric.json", "graph.npz", "global_metric.pt",
+              "checkpoint.pt", "node_latents.npy", "log.csv", "summary.json", "figures/value_maps.png",
+              "figures/planned_steps.png", "figures/learning_curve.png"):
+        assert (run / f).exists() and (run / f).stat().st_size > 0, f
+    from plan2vec.graph import Graph
+    graph = Graph.load(run / "graph.npz")
+    z = np.load(run / "node_latents.npy")
+    assert z.shape == (graph.n_nodes, 5) and z.dtype == np.float32
+    gm = GlobalMetric.load(run / "global_metric.pt", "cpu")  # φ of images on its own, as eval/ uses it
+    idx = np.arange(0, graph.n_nodes, max(1, graph.n_nodes // 16))
+    np.testing.assert_allclose(gm.embed(small_ds.images[graph.frames[idx]]), z[idx], rtol=1e-4, atol=1e-4)
+    summary = json.loads((run / "summary.json").read_text())
+    gps = summary["graph_planning_success"]
+    assert 0 <= gps["success"] <= 1 and gps["n_pairs"] == 100 and summary["steps"] == 30
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["config"]["reward"] == "local_metric" and cfg["config"]["local_metric"]["obs"] == "image"
+    assert cfg["data_meta"]["task"] == "pointmass-open"
+
+
+def test_cli_resume_continues_the_step_count(small_ds, tmp_path):
+    run = tmp_path / "run"
+    base = ["--data", small_ds.root, "--out", run, "--obs", "state", "--reward", "gt", *TINY]
+    _cli(base + ["--vi.updates", "40"])
+    import torch
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["step"] == 40
+    r = subprocess.run([sys.executable, "-m", "plan2vec.train", *map(str, base), "--vi.updates", "80", "--no-progress"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "--resume" in (r.stdout + r.stderr)  # no silent overwrite
+    _cli(base + ["--vi.updates", "80", "--resume"])
+    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert ck["step"] == 80 and ck["epoch"] == 8
+    with open(run / "log.csv") as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps[0] == 10 and steps[-1] == 80 and 40 in steps
+    assert all(b >= a for a, b in zip(steps, steps[1:]))  # one continuous learning curve
+    assert json.loads((run / "summary.json").read_text())["steps"] == 80
