@@ -2,9 +2,9 @@
 
 For every task × reward × variant, one run folder RUNS/<task>/bench-<reward>-<variant>-s<seed>, trained by a
 fresh `python -m plan2vec.train` subprocess (wall time measured around it). The first run of a task
-trains the local metric and builds the graph; the other runs of that task start from copies of those
-two files, so their rows differ in value iteration only (their "total" time excludes those stages; the
-first run's "total" is the whole pipeline). A run whose summary.json exists is read, not retrained,
+trains the local metric and builds the graph; the other runs of that task (also in later invocations)
+start from copies of those two files, so their rows differ in value iteration only (their "total" time
+excludes those stages; the first run's "total" is the whole pipeline). A run whose summary.json exists is read, not retrained,
 unless --rerun. The load average of the machine is recorded before and after every run.
 
     python bench/train_plan2vec.py [--tasks pointmass-open pointmass-cmaze] [--rewards binary gt local_metric]
@@ -76,10 +76,10 @@ def run_one(a: Args, task: str, reward: str, variant: str, first: Path | None) -
         row = json.loads(summary.read_text())
         row["_bench"] = json.loads((run / "bench.json").read_text()) if (run / "bench.json").exists() else {}
         return row
+    shared = first is not None and first.resolve() != run.resolve() and (first / "graph.npz").exists()
     if run.exists():
         shutil.rmtree(run)
     run.mkdir(parents=True)
-    shared = first is not None and (first / "graph.npz").exists()
     if shared:  # same local metric and graph as the task's first run
         for f in ("local_metric.pt", "local_metric.json", "graph.npz"):
             shutil.copy2(first / f, run / f)
@@ -140,6 +140,11 @@ NOTES = [
     "makes V flat within two hops of every goal.",
     "- **Costs are normalised** by the graph's mean edge cost (V in 'mean hops' for every reward), so one "
     "temperature (T = 0.3 mean hops), learning rate and loss scale serve all three rewards.",
+    "- **gt costs learn slowest over this trunk** (~7000 updates to 97 % on the open room, against ~1500 for "
+    "binary): the local metric puts consecutive frames at f ≈ 1 whatever their physical length, so e(x) "
+    "is shaped like hop counts, which binary and local-metric costs fit directly while metric costs need "
+    "the head to learn a warp. With `--obs state` (φ on true states) gt reached 100 % in ~700 updates "
+    "(development run). Hence the default budget of 8000 updates for every reward.",
     "- **No-revisit greedy** is the headline: on these graphs even the true positions as latents leave plain "
     "greedy at ~90 % (open room), because the graph neighbourhood of a goal is irregular at the scale of "
     "one hop; memoryless greedy then oscillates next to the goal.",
@@ -181,10 +186,20 @@ def write_docs(text: str) -> None:
     os.replace(tmp, FIGURES)
 
 
+def existing_first(a: Args, task: str) -> Path | None:
+    """A finished bench run of `task` (same seed) whose local metric and graph a new run can share."""
+    pref = a.runs / task / f"bench-binary-hard-s{a.seed}"
+    cands = [pref] + sorted((a.runs / task).glob(f"bench-*-s{a.seed}*"))
+    for c in cands:
+        if (c / "summary.json").exists() and (c / "graph.npz").exists() and (c / "local_metric.pt").exists():
+            return c
+    return None
+
+
 def main(a: Args) -> list[dict]:
     rows = []
     for task in a.tasks:
-        first = None
+        first = existing_first(a, task)
         for reward in a.rewards:
             for variant in a.variants:
                 if a.only and f"{task}:{reward}:{variant}" not in a.only:

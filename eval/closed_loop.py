@@ -294,7 +294,8 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
     base = {"task": es.task, "method": method, "servo": servo_name, "name": name, "seed": cfg.seed,
             "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(),
             "graph": "ground-truth" if uses_gt else "local-metric", "n_nodes": int(planner.graph.n_nodes),
-            "code_version": code_version(), **(meta or {})}
+            "code_version": code_version(), "agent_key": agent_key(cfg),
+            "agent": {k: getattr(cfg, k) for k in AGENT_FIELDS}, **(meta or {})}
     records = []
     bar = tqdm(episodes, desc=f"{es.task} {method}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True)
     for k, ep in enumerate(bar):
@@ -315,8 +316,18 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
     return records, summary
 
 
-def _complete(path: Path, es, n: int) -> list[dict] | None:
-    """The records of an existing result file when it covers the same episode set, else None."""
+AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "interp_step", "dijkstra_weight", "localise_k")
+
+
+def agent_key(cfg: ClosedLoopConfig) -> str:
+    """Short hash of the settings that change what the agent does (a reused result must match them)."""
+    import hashlib
+    return hashlib.sha256(json.dumps({k: getattr(cfg, k) for k in AGENT_FIELDS}, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
+    """The records of an existing result file when it covers the same episode set with the same agent
+    settings, else None."""
     if not path.exists():
         return None
     try:
@@ -324,6 +335,8 @@ def _complete(path: Path, es, n: int) -> list[dict] | None:
     except (OSError, json.JSONDecodeError):
         return None
     if len(recs) != n or any(r.get("episodes_fingerprint") != es.fingerprint() for r in recs):
+        return None
+    if any(r.get("agent_key", key) != key for r in recs):
         return None
     return recs
 
@@ -383,7 +396,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     for method, servo in jobs(cfg):
         stem = f"{method}--{servo}--{name}"
         out_dir = Path(cfg.results) / cfg.task
-        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n)
+        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, agent_key(cfg))
         if recs is not None:
             print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
             summaries.append({**recs[0], **summarise(recs), "records": recs})

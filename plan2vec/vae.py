@@ -70,17 +70,6 @@ class VAEConfig:
     """validation frames used for the reported errors"""
 
 
-def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Separable Gaussian blur of (B, C, H, W) with std `sigma` pixels (replicate padding)."""
-    r = max(1, int(np.ceil(3 * sigma)))
-    t = torch.arange(-r, r + 1, dtype=x.dtype, device=x.device)
-    k = torch.exp(-0.5 * (t / sigma) ** 2)
-    k = k / k.sum()
-    c = x.shape[1]
-    x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
-    return F.conv2d(F.pad(x, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
-
-
 class ConvDecoder(nn.Module):
     """z → Linear → (c, 4, 4) → 4 transposed convs (kernel 4, stride 2) → (3, 64, 64) logits."""
 
@@ -179,11 +168,10 @@ class VAE(nn.Module):
         return mu, logvar.clamp(-12, 8)
 
     def loss(self, x: torch.Tensor, generator: torch.Generator | None = None,
-             beta: float | None = None, blur: float = 0.0) -> tuple[torch.Tensor, dict]:
-        """Negative ELBO per frame (nats) of a prepared batch (KL weighted by beta, default cfg.beta);
-        blur > 0 (px) reconstructs a Gaussian-blurred target instead (the training curriculum)."""
+             beta: float | None = None) -> tuple[torch.Tensor, dict]:
+        """Negative ELBO per frame (nats) of a prepared batch (KL weighted by beta, default cfg.beta)."""
         mu, logvar = self.posterior(x)
-        target = gaussian_blur(x, blur) if (self.is_image and blur > 0) else x
+        target = x
         eps = torch.randn(mu.shape, generator=generator, device=mu.device) if generator is not None else torch.randn_like(mu)
         z = mu + (0.5 * logvar).exp() * eps
         out = self.decoder(z)
