@@ -1,10 +1,13 @@
 """VAE baseline: a variational auto-encoder on the same frames; its latent distance is the `vae` planning
 heuristic of eval/ (greedy on the graph with ‖z(n) − z(goal)‖, z = posterior means).
 
-Images: conv encoder from nets (→ 2·z: mean and log-variance), a spatial-broadcast decoder to 64×64×3
+Images: conv encoder from nets (→ 2·z: mean and log-variance), a transposed-conv decoder to 64×64×3
 (sigmoid) means, a Gaussian likelihood with a fixed σ summed over pixels + β·KL (KL weight warmed up).
-The point mass is ~11 pixels of a 64×64 frame: with a Bernoulli likelihood (or σ ≳ 0.2) the VAE
-collapses to the empty arena (KL → 0, position not encoded); σ = 0.05 makes the mass worth encoding.
+The point mass is ~11 pixels of a 64×64 frame and everything else is static. With a Bernoulli
+likelihood the VAE collapses to the empty arena (KL → 0, position R² ≈ 0.02); σ = 0.05 keeps the latent
+in use, but in the default 1500 CPU steps neither decoder learns to *draw* the mass (reconstructions
+show the arena) and z carries the position only partly (linear R² ≈ 0.5, reported in vae.json).
+Raise --steps (a GPU) for a stronger baseline; the weakness is measured, not hidden.
 State vectors (--obs state): MLP encoder and decoder with a Gaussian (squared error) likelihood.
 
 CLI: python -m plan2vec.vae --data DIR --out RUN [--latent-dim 16] [--steps N] [--seed S]
@@ -44,9 +47,9 @@ class VAEConfig:
     """image decoder likelihood: 'gaussian' with fixed --sigma, or 'bernoulli' (binary cross-entropy)"""
     sigma: float = 0.05
     """standard deviation of the Gaussian image likelihood (pixel values in [0, 1])"""
-    decoder: Literal["broadcast", "deconv"] = "broadcast"
-    """image decoder: 'broadcast' (z tiled on a 16×16 grid with coordinates, then upsampled) or 'deconv'
-    (Linear → 4×4 → transposed convs; learns the arena but barely draws the mass)"""
+    decoder: Literal["deconv", "broadcast"] = "deconv"
+    """image decoder: 'deconv' (Linear → 4×4 map → 4 transposed convs) or 'broadcast' (z tiled on a 16×16
+    grid with coordinate channels, then upsampled); see the module note on the small mass"""
     kl_warmup: float = 0.3
     """fraction of the steps over which the KL weight ramps from 0 to beta (against posterior collapse:
     the mass is a few pixels, and without a warm-up the VAE learns the empty arena and ignores it)"""
