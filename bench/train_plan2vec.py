@@ -8,7 +8,8 @@ excludes those stages; the first run's "total" is the whole pipeline). A run who
 unless --rerun. The load average of the machine is recorded before and after every run.
 
     python bench/train_plan2vec.py [--tasks pointmass-open pointmass-cmaze] [--rewards binary gt local_metric]
-        [--variants hard soft] [--only pointmass-cmaze:binary:hard ...] [--train-args --vi.updates 3000]
+        [--variants hard soft] [--only pointmass-cmaze:binary:hard ...] [--train-args="--vi.updates 3000"]
+        [--label NAME]
 
 Prints a table and rewrites the "Planning" section of docs/PLAN2VEC_FIGURES.md (between its markers).
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -51,8 +53,8 @@ class Args:
     """training seed"""
     obs: str = "image"
     """observations: 'image' (the benchmark default) or 'state'"""
-    train_args: list[str] = field(default_factory=list)
-    """extra arguments for every `python -m plan2vec.train`"""
+    train_args: str = ""
+    """extra arguments for every `python -m plan2vec.train`, one string (e.g. "--vi.updates 3000")"""
     label: str = ""
     """suffix of the run folders' names (e.g. '9k' for a --train-args --vi.updates 9000 series)"""
     rerun: bool = False
@@ -85,7 +87,7 @@ def run_one(a: Args, task: str, reward: str, variant: str, first: Path | None) -
             shutil.copy2(first / f, run / f)
     cmd = [sys.executable, "-m", "plan2vec.train", "--data", str(a.data_root / f"{task}-{a.size}"), "--out", str(run),
            "--reward", reward, "--variant", variant, "--seed", str(a.seed), "--obs", a.obs, "--no-progress",
-           *a.train_args]
+           *shlex.split(a.train_args)]
     load0, t0 = _load(), time.time()
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.time() - t0
@@ -116,7 +118,10 @@ def fmt_row(row: dict) -> str:
     g, ref, sec, b = row["graph_planning_success"], row["reference_state_latents"], row["seconds"], row["_bench"]
     pct = lambda v: f"{100 * v:.1f}" if v is not None else "–"
     stages = f"{sec['local_metric']:.0f} / {sec['graph']:.0f} / {sec['value_iteration']:.0f}"
-    return (f"| {row['task']} | {row['reward']} | {row['variant']} | {row['steps']} | {pct(g['success'])} | {pct(g['success_plain'])} | "
+    name = Path(row.get("_run", "")).name
+    label = name.split(f"-s{row.get('seed', 0)}-", 1)[1] if f"-s{row.get('seed', 0)}-" in name else ""
+    variant = row["variant"] + (f" ({label})" if label else "")
+    return (f"| {row['task']} | {row['reward']} | {variant} | {row['steps']} | {pct(g['success'])} | {pct(g['success_plain'])} | "
             f"{g['mean_steps']:.1f} ({g['steps_over_optimal']:.2f}×) | {pct(ref['success'])} / {pct(ref['success_plain'])} | "
             f"{stages} | {b.get('wall_s', float('nan')):.0f} | {b.get('load_before', '–')} → {b.get('load_after', '–')} |")
 
@@ -131,7 +136,8 @@ NOTES = [
     "- **φ = MLP head on the frozen local-metric encoder** (`--net.trunk local_metric`, the default). On 2 CPU "
     "cores a pixel CNN is the cost: with `--net.trunk cnn` (32 px, widths 32-64-64-32) 1500 updates took "
     "15 min at load ~5 and reached 14 % plain / 47 % no-revisit success on the open room, while the head "
-    "over e(x) trains in ~1.5 min and reaches the table's numbers. global_metric.pt carries the trunk's "
+    "over e(x) ran 1500 updates in 45 s to 99 % (development runs; the table's 8000 updates take 4–8 min "
+    "at load 5–7). global_metric.pt carries the trunk's "
     "weights, so `GlobalMetric.load(...).embed(images)` stands alone.",
     "- **Node-latent cache**: the games and the Bellman targets read z = φ_target(all nodes), refreshed every "
     "epoch (10 updates); values propagate about one hop per refresh, so short epochs converge in fewer updates.",
@@ -161,7 +167,8 @@ def section(rows: list[dict], a: Args) -> str:
              "memoryless (it oscillates between two nodes at a local minimum of V). 'GT-position latents' "
              "runs the same planner with the true (x, y) positions as latents: an Euclidean yardstick for the "
              "graph, not a method. Defaults: 20k frames (400 episodes × 50), --obs image, φ = MLP head on the "
-             "frozen local-metric encoder (trunk 'local_metric'), latent dim 8, 3000 updates, seed "
+             "frozen local-metric encoder (trunk 'local_metric'), latent dim 8, 8000 updates unless the "
+             "'updates' column says otherwise, seed "
              f"{a.seed}. Runs of one task share its local metric and graph (trained by its first run: the "
              "first row's seconds are the whole pipeline).", "",
              f"Machine: {os.cpu_count()} CPU cores ({platform.processor() or platform.machine()}), torch threads 2, "
