@@ -6,8 +6,9 @@ faiss, re-scores them with h and assembles the graph (plan2vec.graph.build_graph
 Its wall time and peak resident memory (ru_maxrss of the child) are reported.
 
 Recall: for a sample of query nodes, the exact answer is the k nodes with the smallest f = h(e(q), e(x))
-over *all* nodes (all pairs under the full metric), kept when f < threshold; the factored answer is the
-k nearest over e (the index), re-scored by h, kept when f < threshold. recall = |factored ∩ exact| / |exact|
+over *all* nodes (all pairs under the full metric), kept when f < threshold; the factored answer is what
+the graph builder does: the nearest nodes over e (the index; k of them for the distance head, k ×
+oversample for other heads), re-scored by h, the k best kept when f < threshold. recall = |factored ∩ exact| / |exact|
 (pooled over queries). recall@m does the same for the m best (the edges a 'nearest' graph keeps).
 
     python bench/graph_build.py --run RUN [--run RUN2 ...] [--sizes 20000 100000] [--index flat hnsw]
@@ -68,7 +69,7 @@ def dataset_for(args: Args, size: int) -> Path:
     if not (d / "meta.json").exists() or not json.loads((d / "meta.json").read_text()).get("complete"):
         from collect.core import CollectConfig, collect
         print(f"collecting {size} frames of {args.task} into {d} ...", flush=True)
-        collect(CollectConfig(task=args.task, n=size, seed=0, workers=args.threads), out=d, progress=False)
+        collect(CollectConfig(task=args.task, n=size, seed=0, workers=1), out=d, progress=False)
     return d
 
 
@@ -84,7 +85,8 @@ def recall(lm, emb: np.ndarray, idx_factored: np.ndarray, threshold: float, quer
         exact_k = set(exact[f_all[exact] < threshold].tolist())
         exact_m = set(exact[:m][f_all[exact[:m]] < threshold].tolist())
         cand = idx_factored[q]
-        cand = cand[(cand >= 0) & (cand != q)][:k]
+        cand = cand[(cand >= 0) & (cand != q)]
+        cand = cand[np.argsort(f_all[cand], kind="stable")[:k]]  # the k best under h among the searched
         fc = f_all[cand]
         order = np.argsort(fc, kind="stable")
         fact_k = set(cand[fc < threshold].tolist())
@@ -97,7 +99,7 @@ def recall(lm, emb: np.ndarray, idx_factored: np.ndarray, threshold: float, quer
 def child(args: Args, run: Path, index: str) -> dict:
     import torch
     from collect.dataset import open_dataset
-    from plan2vec.graph import GraphConfig, NeighbourIndex, build_graph
+    from plan2vec.graph import GraphConfig, NeighbourIndex, build_graph, n_search
     from plan2vec.local_metric import LocalMetric
 
     torch.set_num_threads(args.threads)
@@ -111,13 +113,14 @@ def child(args: Args, run: Path, index: str) -> dict:
     rss_build = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rng = np.random.default_rng(0)
     qs = rng.choice(g.n_nodes, size=min(args.queries, g.n_nodes), replace=False)
-    _, idx = NeighbourIndex(g.embeddings, kind=index, threads=args.threads).search(g.embeddings[qs], args.k + 1)
-    idx_full = np.full((g.n_nodes, args.k + 1), -1, np.int64)
+    ns = n_search(lm, cfg) + 1
+    _, idx = NeighbourIndex(g.embeddings, kind=index, threads=args.threads).search(g.embeddings[qs], ns)
+    idx_full = np.full((g.n_nodes, ns), -1, np.int64)
     idx_full[qs] = idx
     t1 = time.time()
     rec = recall(lm, g.embeddings, idx_full, g.params["threshold_used"], qs, args.k, args.m)
     return {"frames": len(ds), "nodes": g.n_nodes, "edges": g.n_edges, "head": lm.cfg.head, "obs": lm.obs_kind,
-            "index": index, "total_s": total, **{k: round(v, 2) for k, v in timings.items()},
+            "index": index, "searched": ns - 1, "total_s": total, **{k: round(v, 2) for k, v in timings.items()},
             "peak_rss_mb_build": rss_build / 1024, "recall_s": time.time() - t1, **rec}
 
 
@@ -136,10 +139,10 @@ def measure(args: Args, run: Path, data: Path, index: str) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| frames | head | index | build (s) | encode / search / re-score (s) | peak RSS (MB) | edges | "
-            "recall (k) | recall@m |\n|---|---|---|---|---|---|---|---|---|\n")
+    head = ("| frames | head | index | searched | build (s) | encode / search / re-score (s) | peak RSS (MB) | edges | "
+            "recall (k) | recall@m |\n|---|---|---|---|---|---|---|---|---|---|\n")
     body = "".join(
-        f"| {r['frames']} | {r['head']} | {r['index']} | {r['total_s']:.1f} | {r['encode_s']:.1f} / {r['search_s']:.1f} / "
+        f"| {r['frames']} | {r['head']} | {r['index']} | {r['searched']} | {r['total_s']:.1f} | {r['encode_s']:.1f} / {r['search_s']:.1f} / "
         f"{r['rescore_s']:.1f} | {r['peak_rss_mb_build']:.0f} | {r['edges']} | {r['recall']:.4f} | {r['recall_at_m']:.4f} |\n"
         for r in rows)
     return head + body

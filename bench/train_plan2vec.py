@@ -141,16 +141,19 @@ NOTES = [
     "weights, so `GlobalMetric.load(...).embed(images)` stands alone.",
     "- **Node-latent cache**: the games and the Bellman targets read z = φ_target(all nodes), refreshed every "
     "epoch (10 updates); values propagate about one hop per refresh, so short epochs converge in fewer updates.",
-    "- **Goal term `--game.terminal last_hop`** (default): once x* is next to g the bootstrap is the exact "
-    "cost of the last hop, cost(x*, g), instead of 0 (Algorithm 2 as written, `--game.terminal zero`), which "
-    "makes V flat within two hops of every goal.",
+    "- **Goal term `--game.terminal last_hop`** (default, a deliberate deviation from Algorithm 2): once x* "
+    "is next to g the bootstrap is the exact cost of the last hop, cost(x*, g), instead of 0 "
+    "(`--game.terminal zero`, Algorithm 2 as written). It makes V the cost-to-go itself rather than one hop "
+    "short of it and flat within two hops of every goal; graph planning success is the same either way "
+    "(the two '3k' rows).",
     "- **Costs are normalised** by the graph's mean edge cost (V in 'mean hops' for every reward), so one "
     "temperature (T = 0.3 mean hops), learning rate and loss scale serve all three rewards.",
     "- **gt costs learn slowest over this trunk** (~7000 updates to 97 % on the open room, against ~1500 for "
     "binary): the local metric puts consecutive frames at f ≈ 1 whatever their physical length, so e(x) "
     "is shaped like hop counts, which binary and local-metric costs fit directly while metric costs need "
     "the head to learn a warp. With `--obs state` (φ on true states) gt reached 100 % in ~700 updates "
-    "(development run). Hence the default budget of 8000 updates for every reward.",
+    "(development run). Hence the default budget of 8000 updates for every reward. On the C-maze gt "
+    "plateaus at 81–85 % (the 16k row), below the 95 % target; binary and local-metric costs reach 100 %.",
     "- **No-revisit greedy** is the headline: on these graphs even the true positions as latents leave plain "
     "greedy at ~90 % (open room), because the graph neighbourhood of a goal is irregular at the scale of "
     "one hop; memoryless greedy then oscillates next to the goal.",

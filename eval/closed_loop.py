@@ -98,8 +98,8 @@ class ClosedLoopConfig:
     """most hops chained per decision"""
     interp_step: float = 1.0
     """plan2vec-interp: waypoint spacing along the latent line, in median latent edge lengths"""
-    dijkstra_weight: Literal["hops", "metric"] = "hops"
-    """dijkstra edge cost: 1 per hop (like the binary reward) or the local metric f"""
+    dijkstra_weight: Literal["hops", "metric"] = "metric"
+    """dijkstra edge cost: the local metric f of the edge (the graph's edge values), or 1 per hop"""
     localise_k: int = 16
     """localisation: faiss candidates re-scored by the local metric"""
     overwrite: bool = False
@@ -336,7 +336,7 @@ def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
         return None
     if len(recs) != n or any(r.get("episodes_fingerprint") != es.fingerprint() for r in recs):
         return None
-    if any(r.get("agent_key", key) != key for r in recs):
+    if any(r.get("agent_key") != key for r in recs):  # other (or unrecorded) agent settings
         return None
     return recs
 

@@ -97,14 +97,15 @@ def tag_of(name: str) -> str:
 
 
 def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
-    """{(task, method, servo, tag): {seed: records}} from every result JSONL under `results`."""
+    """{(task, method, servo, tag, agent key): {seed: records}} from every result JSONL under `results`.
+    Results of different agent settings (closed_loop.agent_key) are never pooled into one row."""
     rows: dict[tuple, dict[int, list[dict]]] = defaultdict(dict)
     for p in sorted(Path(results).glob("*/*.jsonl")):
         recs = read_jsonl(p)
         if not recs or "method" not in recs[0]:
             continue
         r0 = recs[0]
-        key = (r0["task"], r0["method"], r0["servo"], tag_of(r0["name"]))
+        key = (r0["task"], r0["method"], r0["servo"], tag_of(r0["name"]), r0.get("agent_key"))
         seed = int(r0.get("seed", 0))
         if seed in rows[key]:
             raise ValueError(f"{p}: seed {seed} of {key} appears twice among the result files")
@@ -113,10 +114,11 @@ def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
 
 
 def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
-    task, method, servo, tag = key
+    task, method, servo, tag, akey = key
     seeds = sorted(by_seed)
     allrecs = [r for s in seeds for r in by_seed[s]]
-    row = {"task": task, "method": method, "servo": servo, "ablation": tag or "default", "seeds": seeds,
+    row = {"task": task, "method": method, "servo": servo, "ablation": tag or "default", "agent_key": akey,
+           "agent": allrecs[0].get("agent"), "seeds": seeds,
            "n_seeds": len(seeds), "episodes_per_seed": sorted({len(by_seed[s]) for s in seeds}),
            "data_frames": sorted({r.get("data_frames") for r in allrecs if r.get("data_frames") is not None}),
            "graph": sorted({r.get("graph", "") for r in allrecs}),
@@ -171,8 +173,13 @@ def markdown(rows: list[dict], meta: dict) -> str:
                     "final dist"] + (["improvement %"] if rope else []) + ["plan ms", "seeds", "frames", "code"]
             lines.append("| " + " | ".join(head) + " |")
             lines.append("|" + "---|" * len(head))
+            seen = {}
             for r in rs:
-                cells = [r["method"], r["servo"]] + ([r["ablation"]] if part else []) + [
+                seen[(r["method"], r["servo"], r["ablation"])] = seen.get((r["method"], r["servo"], r["ablation"]), 0) + 1
+            for r in rs:
+                label = r["method"] if seen[(r["method"], r["servo"], r["ablation"])] == 1 else \
+                    f"{r['method']} (agent {r['agent_key']})"
+                cells = [label, r["servo"]] + ([r["ablation"]] if part else []) + [
                     _fmt(r["success"], pct=True), _fmt(r["spl"], pct=True),
                     _fmt_plain(r["steps_success"]["mean"], 1), _fmt_plain(r["final_distance"]["mean"], 3)]
                 if rope:
@@ -183,7 +190,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-CSV_FIELDS = ["task", "method", "servo", "ablation", "n_seeds", "seeds", "data_frames", "n_nodes", "code_version",
+CSV_FIELDS = ["task", "method", "servo", "ablation", "agent_key", "n_seeds", "seeds", "data_frames", "n_nodes", "code_version",
               "episodes_version", "graph"] + [f"{m}_{s}" for m in ROW_METRICS for s in ("mean", "lo", "hi")] + \
              ["plan_ms_median_per_decision"]
 

@@ -9,7 +9,7 @@ for the learned servo, the goal state for the oracle servo).
 |---|---|
 | plan2vec-greedy | the neighbour with the smallest V = ‖φ(n) − φ(goal image)‖ (per-step cost: the degree) |
 | plan2vec-interp | the point `step` along the straight line φ(current node) → φ(goal) in latent space, snapped to its nearest node (a latent index: exact up to 5k nodes, HNSW above) |
-| dijkstra | the next hop of a shortest path on the same graph, re-planned every decision (scipy csgraph; edge cost 1 per hop, or the local metric f with `weight="metric"`) |
+| dijkstra | the next hop of a shortest path on the same graph, re-planned every decision (scipy csgraph; edge cost = the local metric f, the graph's edge value; `weight="hops"`: 1 per hop) |
 | vae | greedy on the same graph with ‖z(n) − z(goal image)‖, z = VAE posterior means |
 | oracle | the next hop of a shortest path on the ground-truth state graph |
 | random | a uniformly random neighbour |
@@ -190,7 +190,7 @@ class ShortestPathPlanner(Planner):
     """Next hop of a shortest path to the goal node, re-planned every decision (single-source Dijkstra
     from the goal over the symmetric graph: d(n) = distance n → goal; next = argmin w(c, n) + d(n))."""
 
-    def __init__(self, graph: GraphView, name: str, weight: str = "hops", lookahead: int = 1, **sep):
+    def __init__(self, graph: GraphView, name: str, weight: str = "metric", lookahead: int = 1, **sep):
         super().__init__(graph, lookahead, **sep)
         self.name = name
         W = graph.adj.copy().astype(np.float64)
@@ -259,7 +259,7 @@ def state_separation(env, graph: GraphView):
 
 
 def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, lookahead: int = 1,
-                 interp_step: float = 1.0, dijkstra_weight: str = "hops", seed: int = 0,
+                 interp_step: float = 1.0, dijkstra_weight: str = "metric", seed: int = 0,
                  min_separation: float = 0.9, max_hops: int = 8, env=None) -> Planner:
     """Build planner `name` from RunModels (`eval.models`) and/or the ground-truth graph.
 

@@ -107,7 +107,10 @@ class GraphConfig:
     split: Literal["train", "val", "all"] = "train"
     """which frames become nodes"""
     k: int = 64
-    """candidates per node from the nearest-neighbour search over the embedding e"""
+    """candidates per node: the k best under f among the nearest nodes in the embedding e"""
+    oversample: float = 2.0
+    """heads other than 'distance': search k × oversample nearest in e, re-score, keep the k best under f
+    (the 'distance' head orders exactly like the search, so it searches k)"""
     max_neighbours: int = 16
     """local-metric edges kept per node (before symmetrising), among candidates with f < threshold"""
     select: Literal["spread", "nearest"] = "spread"
@@ -257,6 +260,20 @@ def select_candidates(f: np.ndarray, idx: np.ndarray, threshold: float, max_neig
     return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals).astype(np.float32)
 
 
+def n_search(local_metric, cfg: GraphConfig) -> int:
+    """How many nearest nodes in e to re-score per node (see GraphConfig.oversample)."""
+    head = getattr(getattr(local_metric, "cfg", None), "head", "distance")
+    return cfg.k if head == "distance" else int(np.ceil(cfg.k * cfg.oversample))
+
+
+def best_by_f(f: np.ndarray, idx: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k candidates of smallest f per row (nearest first): (M, K) → (M, min(k, K))."""
+    if f.shape[1] <= k:
+        return f, idx
+    order = np.argsort(np.where(idx >= 0, f, np.inf), axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(f, order, 1), np.take_along_axis(idx, order, 1)
+
+
 def temporal_pairs(frames: np.ndarray, episode: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Node pairs (i, j) that are consecutive frames of one episode (nodes sorted by frame)."""
     order = np.argsort(frames, kind="stable")
@@ -313,11 +330,12 @@ def build_graph_from_embeddings(emb: np.ndarray, frames: np.ndarray, episode: np
         raise ValueError("the local metric has no neighbour_threshold (not calibrated); pass --threshold")
     t0 = time.time()
     index = NeighbourIndex(emb, kind=cfg.index, threads=cfg.threads)
-    _, idx = index.search(emb, cfg.k + 1)
-    idx = np.where(idx == np.arange(n)[:, None], -1, idx)[:, :]  # drop self matches
+    _, idx = index.search(emb, n_search(local_metric, cfg) + 1)
+    idx = np.where(idx == np.arange(n)[:, None], -1, idx)  # drop self matches
     timings["search_s"] = time.time() - t0
     t0 = time.time()
     f = rescore(local_metric, emb, idx)
+    f, idx = best_by_f(f, idx, cfg.k)
     rows, cols, vals = select_candidates(f, idx, threshold, cfg.max_neighbours, cfg.select)
     timings["rescore_s"] = time.time() - t0
     t0 = time.time()

@@ -12,7 +12,7 @@ Conventions (one place):
                   y = Σ_i w_i·(cost(x, x'_i) + γ·G(x'_i, g))            (soft, all graph neighbours x'_i)
   goal term G(x', g) = V_target(x', g) = ‖z̄[x'] − z̄[g]‖ until x' reached g; then the exact cost of the
   hop left, cost(x', g) (0 when x' == g), with terminal='last_hop' (default), or 0 with terminal='zero'
-  (Algorithm 2 as written; it makes V flat within two hops of every goal, see `goal_term`).
+  (Algorithm 2 as written; V then is flat within two hops of every goal, see `goal_term`).
   T → 0 gives the hard target exactly. Rewards: 'binary' costs 1 per hop (nothing once at the goal),
   'local_metric' the edge's f, 'gt' the simulator state distance of the hop (a control).
 - Costs are normalised by the graph's mean edge cost, so V is in "mean hops" for every reward and one
@@ -356,8 +356,10 @@ def goal_term(tables: GraphTables, target_latents: np.ndarray, xs: np.ndarray, g
 
     V_target(xs, g) = ‖z[xs] − z[g]‖ while xs has not reached g; once it has: 0 with terminal='zero'
     (Algorithm 2 as written), or with terminal='last_hop' the exact cost of the one hop left,
-    cost(xs, g) (0 when xs == g). 'zero' makes V flat within two hops of every goal — all those nodes
-    get target cost(x, x*) — which leaves greedy planning oscillating next to the goal."""
+    cost(xs, g) (0 when xs == g). With 'zero', V is flat within two hops of every goal (all those nodes
+    get target cost(x, x*)) and one hop short of the cost-to-go elsewhere; 'last_hop' makes V the
+    cost-to-go itself. Graph planning success was the same with both (open room, binary, 3000 updates:
+    100 / 90.4 % plain for 'zero', 100 / 89.2 % for 'last_hop')."""
     xs, g = np.broadcast_arrays(np.asarray(xs), np.asarray(g))
     d = target_latents[xs] - target_latents[g]
     v = np.sqrt((d * d).sum(-1))

@@ -10,7 +10,8 @@ import pytest
 
 from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
-from plan2vec.graph import Graph, GraphConfig, NeighbourIndex, assemble, build_graph, graph_report, rescore
+from plan2vec.graph import (Graph, GraphConfig, NeighbourIndex, assemble, build_graph, graph_report, n_search,
+                            rescore)
 from plan2vec.local_metric import (FAR, NEIGHBOUR, SAME, LocalMetric, LocalMetricConfig, pair_labels,
                                    train_local_metric)
 from plan2vec.vae import VAE, VAEConfig, train_vae
@@ -117,16 +118,19 @@ def test_temporal_edges_and_assembly():
 
 
 def _recall(lm, emb, kind, k=16, queries=100):
+    """Factored search as the graph builder does it (nearest in e, re-scored by h, k best under f kept
+    below the threshold) against the exact k best under f over all nodes."""
     rng = np.random.default_rng(0)
     qs = rng.choice(len(emb), size=queries, replace=False)
-    _, idx = NeighbourIndex(emb, kind=kind).search(emb[qs], k + 1)
+    _, idx = NeighbourIndex(emb, kind=kind).search(emb[qs], n_search(lm, GraphConfig(k=k)) + 1)
     hit = tot = 0
     for q, cand in zip(qs, idx):
         f_all = lm.score(np.repeat(emb[q][None], len(emb), 0), emb)
         f_all[q] = np.inf
         exact = np.argsort(f_all, kind="stable")[:k]
         exact = set(exact[f_all[exact] < lm.neighbour_threshold].tolist())
-        cand = cand[(cand >= 0) & (cand != q)][:k]
+        cand = cand[(cand >= 0) & (cand != q)]
+        cand = cand[np.argsort(f_all[cand], kind="stable")[:k]]
         fact = set(cand[f_all[cand] < lm.neighbour_threshold].tolist())
         hit += len(exact & fact)
         tot += len(exact)
@@ -146,7 +150,7 @@ def test_factored_search_recall_mlp_head(small_ds, tmp_path):
     lm = train_local_metric(small_ds, cfg, tmp_path, progress=False)
     emb = lm.encode(small_ds.states[small_ds.frames("train")])
     assert json.loads((tmp_path / "local_metric.json").read_text())["val_auc"] > 0.9
-    assert _recall(lm, emb, "flat") >= 0.9
+    assert _recall(lm, emb, "flat") >= 0.95  # with the graph builder's oversampled search
 
 
 def test_rescore_matches_score(image_graph, image_metric):
