@@ -5,9 +5,10 @@ Images: conv encoder from nets (→ 2·z: mean and log-variance), a transposed-c
 (sigmoid) means, a Gaussian likelihood with a fixed σ summed over pixels + β·KL (KL weight warmed up).
 The point mass is ~11 pixels of a 64×64 frame and everything else is static. With a Bernoulli
 likelihood the VAE collapses to the empty arena (KL → 0, position R² ≈ 0.02); σ = 0.05 keeps the latent
-in use, but in the default 1500 CPU steps neither decoder learns to *draw* the mass (reconstructions
-show the arena) and z carries the position only partly (linear R² ≈ 0.5, reported in vae.json).
-Raise --steps (a GPU) for a stronger baseline; the weakness is measured, not hidden.
+in use. The deconv decoder draws the mass in the right place after ~4000 steps (the default; 1500 steps
+left it undrawn, and the 'broadcast' decoder was ~15× slower per step); z then predicts the position
+with linear R² ≈ 0.56 (open room, reported in vae.json) — a non-linear, partly entangled code, which is
+what the VAE baseline of the paper is meant to show.
 State vectors (--obs state): MLP encoder and decoder with a Gaussian (squared error) likelihood.
 
 CLI: python -m plan2vec.vae --data DIR --out RUN [--latent-dim 16] [--steps N] [--seed S]
@@ -57,8 +58,8 @@ class VAEConfig:
     """encoder CNN channel widths (the decoder mirrors them)"""
     hidden: int = 128
     """hidden width of the encoder's and decoder's MLP parts"""
-    steps: int = 1500
-    """optimiser steps"""
+    steps: int = 4000
+    """optimiser steps (4000: the deconv decoder draws the mass; ~3–5 min on 2 CPU cores)"""
     batch: int = 64
     """frames per step"""
     lr: float = 1e-3
