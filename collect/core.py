@@ -3,6 +3,8 @@
 Episode i of a data set is generated from SeedSequence([seed, i]) alone, and a shard holds a fixed
 range of episodes, so the data do not depend on the number of workers or on interruptions:
 re-running the same command after a kill skips the complete shards and writes the rest.
+Backends: `local` (this process, or `--workers` spawned processes) and `ray` (`collect.ray_backend`:
+the same `collect_shard` as Ray tasks on a cluster); both write the same bytes.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from dataclasses import asdict, dataclass
 from importlib import metadata
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -41,7 +44,8 @@ class CollectConfig:
     seed: int = 0
     """master seed: episode i uses SeedSequence([seed, i])"""
     workers: int = 1
-    """worker processes (each runs its own simulator and renderer)"""
+    """worker processes of the local backend (each runs its own simulator and renderer); the ray
+    backend runs one shard per free CPU of the cluster instead"""
     overwrite: bool = False
     """delete an existing data set in --out and start again"""
     episode_length: int | None = None
@@ -50,6 +54,12 @@ class CollectConfig:
     """about this many frames per shard (default: the task's collection setting)"""
     image_size: int = 64
     """image height and width in pixels"""
+    backend: Literal["local", "ray"] = "local"
+    """'local': this machine (--workers processes); 'ray': one Ray task per shard on a Ray cluster
+    (needs the `ray` extra; --out must be on storage every node mounts; same data as 'local')"""
+    address: str | None = None
+    """--backend ray: address of a running cluster (e.g. 10.0.0.1:6379); default: join the local one
+    (RAY_ADDRESS or the latest `ray start` on this machine) or start one"""
 
 
 class CollectError(ValueError):
@@ -130,6 +140,7 @@ def plan_shards(n_episodes: int, per_shard: int) -> list[list[int]]:
     return [list(range(s, min(s + per_shard, n_episodes))) for s in range(0, n_episodes, per_shard)]
 
 
+# what must match to resume a data set; how it is collected (workers, backend, address) may change
 _IDENTITY = ("task", "image_size", "seed", "episode_length", "n_episodes", "episodes_per_shard", "collector_version")
 
 
@@ -143,6 +154,13 @@ def prepare(cfg: CollectConfig, out: Path) -> dict:
         raise CollectError(f"--workers must be at least 1, got {cfg.workers}")
     if cfg.image_size < 16:
         raise CollectError(f"--image-size must be at least 16, got {cfg.image_size}")
+    if cfg.backend not in ("local", "ray"):
+        raise CollectError(f"--backend must be 'local' or 'ray', got {cfg.backend!r}")
+    if cfg.address is not None and cfg.backend != "ray":
+        raise CollectError("--address is for --backend ray")
+    if cfg.backend == "ray":  # fail before touching --out
+        from sim.optional import require
+        require("ray", "ray", "collection with --backend ray")
     env_cls_len = cfg.episode_length
     if env_cls_len is None:
         env = sim.make(cfg.task, image_size=cfg.image_size)
@@ -210,7 +228,12 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
     bar = tqdm(total=meta["n_frames"], initial=min(done_frames, meta["n_frames"]), unit="frame",
                desc=f"collect {cfg.task}", disable=not progress, dynamic_ncols=True)
     args = lambda i: (str(out), cfg.task, cfg.image_size, cfg.seed, i, shards[i], meta["episode_length"])
-    if cfg.workers == 1 or len(todo) <= 1:
+    if cfg.backend == "ray" and todo:
+        from collect.ray_backend import run_shards
+        for _, f, bad in run_shards([args(i) for i in todo], cfg.address):
+            invalid += bad
+            bar.update(f)
+    elif cfg.workers == 1 or len(todo) <= 1:
         for i in todo:
             _, f, bad = collect_shard(*args(i))
             invalid += bad
@@ -224,6 +247,7 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
                 invalid += bad
                 bar.update(f)
     bar.close()
+    clean_temporaries(out)  # what a worker that died mid-shard left (its shard was written again)
     meta.update(complete=True, invalid_episodes=invalid, finished=time.strftime("%Y-%m-%dT%H:%M:%S"),
                 last_run_seconds=round(time.time() - t0, 2))
     atomic_write_text(out / "meta.json", json.dumps(meta, indent=2))
@@ -238,6 +262,7 @@ def main_for_task(task_id: str, default_out: str | None = None, argv=None) -> Pa
     import tyro
 
     import sim
+    from sim.optional import MissingExtraError
 
     cfg = tyro.cli(CollectConfig, default=CollectConfig(task=task_id), args=argv)
     family = task_id.split("-")[0]
@@ -246,7 +271,7 @@ def main_for_task(task_id: str, default_out: str | None = None, argv=None) -> Pa
             known = [t for t in sim.task_ids() if t.split("-")[0] == family]
             raise CollectError(f"this script collects {family} tasks ({', '.join(known)}), not {cfg.task!r}")
         path = collect(cfg, out=cfg.out or (Path(default_out) if default_out and cfg.task == task_id else None))
-    except (CollectError, sim.UnknownTaskError) as e:
+    except (CollectError, sim.UnknownTaskError, MissingExtraError) as e:
         raise SystemExit(f"error: {e}")
     print(f"data set: {path}")
     return path

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from collect import atomic
 
 FORMAT_VERSION = 1
 ARRAYS = ("images", "states", "actions", "episodes")
@@ -45,9 +46,7 @@ def _crc32(path: Path, chunk: int = 1 << 24) -> int:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic.write_text(path, text)
 
 
 def write_shard(root: Path, index: int, arrays: dict[str, np.ndarray], extra: dict | None = None) -> Path:

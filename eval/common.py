@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import subprocess
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+from collect import atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,12 +35,7 @@ def to_json(x: Any, **kw) -> str:
 
 def atomic_write_text(path, text: str) -> Path:
     """Write `text` to `path` through a temporary name and os.replace (readers never see half a file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    return atomic.write_text(path, text)
 
 
 def atomic_write_json(path, obj: Any, indent: int | None = 2) -> Path:
@@ -48,12 +43,7 @@ def atomic_write_json(path, obj: Any, indent: int | None = 2) -> Path:
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return path
+    return atomic.write_bytes(path, data)
 
 
 def write_jsonl(path, records: Iterable[dict]) -> Path:

@@ -19,8 +19,6 @@ CLI: python -m eval.inverse_model --data DIR --out RUN  → RUN/inverse_model.pt
 """
 from __future__ import annotations
 
-import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +30,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from plan2vec.nets import ConvEncoder, MLPEncoder, pick_device, to_input
+from collect import atomic
 
 FORMAT_VERSION = 1
 
@@ -135,9 +134,7 @@ class InverseModel(nn.Module):
                 "widths": self._widths, "hidden": self._hidden, "downsample": self.downsample,
                 "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}, "info": self.info,
                 **(extra or {})}
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
+        atomic.torch_save(blob, path)
 
     @classmethod
     def load(cls, path, device=None) -> "InverseModel":

@@ -31,6 +31,7 @@ import re
 import time
 from collections import defaultdict
 from dataclasses import asdict, dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -88,6 +89,17 @@ class LeaderboardConfig:
     """--run: extra arguments for every `python -m plan2vec.train`, one string"""
     progress: bool = True
     """progress bars"""
+    backend: Literal["local", "ray"] = "local"
+    """--run: 'local' runs the jobs here one after another; 'ray' runs them as Ray tasks on a cluster
+    (needs the `ray` extra; docs/RAY.md): data sets first, then the (task, seed) jobs in parallel,
+    each ablation job after the job that makes its inverse model"""
+    address: str | None = None
+    """--run --backend ray: address of a running cluster; default: join the local one or start one"""
+    job_cpus: int = 1
+    """--run --backend ray: CPUs per job (its torch threads, also for training what is missing)"""
+    root: Path = ROOT
+    """--run: folder that holds data/ and runs/ (with --backend ray, it and --results must be on
+    storage every node mounts)"""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,32 +301,121 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
 
 
 # ---------------------------------------------------------------------------------------------
-def run_grid(cfg: LeaderboardConfig) -> dict:
-    """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings."""
-    from eval.closed_loop import ClosedLoopConfig, evaluate, prepare
+def _run_job(cl, threads: int | None = None, after=None) -> dict:
+    """prepare + evaluate one closed-loop job; returns its seconds per stage. As a Ray task: `threads`
+    = its CPUs (torch threads, and those of a training it starts); `after` is the result of the job it
+    waited for (Ray passes it once that job is done) and is not used."""
+    import dataclasses
 
-    timings = {}
-    jobs = []
-    for task in cfg.tasks:
-        for seed in cfg.seeds:
-            jobs.append((task, seed, "", cfg.methods, cfg.servos, ()))
+    from eval.closed_loop import evaluate, prepare
+
+    t0 = time.time()
+    if threads is not None:
+        import os
+
+        import torch
+        torch.set_num_threads(threads)
+        os.environ["OMP_NUM_THREADS"] = str(threads)  # for the trainings it starts as subprocesses
+        cl = dataclasses.replace(cl, threads=threads, vae_args=f"--threads {threads} {cl.vae_args}".strip())
+    try:
+        data, run, inv, secs = prepare(cl)
+        evaluate(cl, data, run, inv)
+    except SystemExit as e:  # closed_loop's error exit would end a Ray worker: report it instead
+        if threads is None:
+            raise
+        raise RuntimeError(str(e)) from None
+    secs["total"] = round(time.time() - t0, 1)
+    return secs
+
+
+def _waits_for(jobs: list[tuple]) -> list[int | None]:
+    """Per job of run_grid's list, the index of the job it must wait for under --backend ray: an
+    ablation job shares the inverse model of main-n<frames>-s<seed>, made by the default job of its
+    (task, seed), or by the first ablation job of that (task, seed) when the grid has no default job."""
+    first, out = {}, []
+    for k, (task, seed, *_) in enumerate(jobs):
+        out.append(first.get((task, seed)))
+        first.setdefault((task, seed), k)
+    return out
+
+
+def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
+    import dataclasses
+
+    from sim.optional import MissingExtraError, require
+    try:
+        ray = require("ray", "ray", "eval/leaderboard.py --backend ray")
+    except MissingExtraError as e:
+        raise SystemExit(f"error: {e}")
+    import eval.leaderboard as lb  # by reference for the workers (this file may run as __main__)
+    from collect.core import CollectConfig, collect
+    from eval import episodes as E
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=cfg.address, log_to_driver=True)
+    try:
+        # phase 1: each task's data set (shared by its seeds and ablations), its shards as Ray tasks,
+        # and its episode file, so that no two jobs make either
+        for task, cl in dict((j[0], j[3]) for j in jobs).items():
+            meta = Path(cl.data) / "meta.json"
+            if not meta.exists() or not json.loads(meta.read_text()).get("complete"):
+                print(f"[leaderboard] collecting {cfg.frames} frames of {task} into {cl.data} on Ray", flush=True)
+                collect(CollectConfig(task=task, n=cfg.frames, out=cl.data, seed=cl.data_seed, backend="ray"),
+                        out=cl.data, progress=cfg.progress)
+            E.load_or_create(task, progress=cfg.progress)
+        # phases 2 and 3: every job a task; an ablation job starts once the job it waits for is done
+        job = ray.remote(num_cpus=cfg.job_cpus, max_retries=2)(lb._run_job)
+        refs = []
+        for (task, seed, tag, cl), w in zip(jobs, _waits_for(jobs)):
+            cl = dataclasses.replace(cl, results=Path(cl.results).resolve(), progress=False)
+            refs.append(job.remote(cl, cfg.job_cpus, None if w is None else refs[w]))
+        label = {r: f"{t}/seed{s}{'-' + g if g else ''}" for r, (t, s, g, _) in zip(refs, jobs)}
+        timings, failed, pending = {}, [], list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                timings[label[done[0]]] = secs = ray.get(done[0])
+                print(f"[leaderboard] {label[done[0]]}: {secs}", flush=True)
+            except Exception as e:  # the others go on; a job that waited for this one fails too
+                failed.append(f"{label[done[0]]}: {str(e).strip().splitlines()[-1]}")
+                print(f"[leaderboard] {label[done[0]]} FAILED: {e}", flush=True)
+        if failed:
+            raise SystemExit(f"error: {len(failed)} of {len(refs)} jobs failed:\n  " + "\n  ".join(failed))
+        return {label[r]: timings[label[r]] for r in refs}
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_grid(cfg: LeaderboardConfig) -> dict:
+    """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
+    --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
+    from eval.closed_loop import ClosedLoopConfig
+
+    root = Path(cfg.root).resolve()
+    jobs = []  # (task, seed, ablation tag, closed-loop config)
+    specs = [(task, seed, "", cfg.methods, cfg.servos, ()) for task in cfg.tasks for seed in cfg.seeds]
     if cfg.ablations:
         for task in cfg.ablation_tasks:
             for tag, args in ABLATIONS.items():
                 for seed in cfg.seeds:
-                    jobs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args))
-    for task, seed, tag, methods, servos, args in jobs:
-        t0 = time.time()
-        runs = ROOT / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag else ""))
+                    specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args))
+    for task, seed, tag, methods, servos, args in specs:
+        runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag else ""))
         cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
+                              data=root / "data" / f"{task}-n{cfg.frames}-s0",
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
                               episodes=cfg.episodes, results=cfg.results, gifs=0 if tag else 2,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
-                              inverse_model=ROOT / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
+                              inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
                               progress=cfg.progress)
-        data, run, inv, secs = prepare(cl)
-        evaluate(cl, data, run, inv)
-        secs["total"] = round(time.time() - t0, 1)
+        jobs.append((task, seed, tag, cl))
+    if cfg.backend == "ray":
+        return _run_grid_ray(cfg, jobs)
+    timings = {}
+    for task, seed, tag, cl in jobs:
+        secs = _run_job(cl)
         timings[f"{task}/seed{seed}{'-' + tag if tag else ''}"] = secs
         print(f"[leaderboard] {task} seed {seed} {tag or 'default'}: {secs}", flush=True)
     return timings

@@ -7,12 +7,12 @@ planned on the graph with the node latents, then drawn at the nodes' recorded po
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
 
 from plan2vec.planning_game import GraphTables, neighbour_values, play
+from collect import atomic
 
 
 def _plt():
@@ -23,10 +23,7 @@ def _plt():
 
 
 def _save(fig, path: Path, dpi: int = 90) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
+    atomic.save_figure(fig, path, dpi=dpi, close=False)
 
 
 def _draw_walls(ax, env, arena: float) -> None:

@@ -15,7 +15,6 @@ State-vector inputs and trunk features are standardised with training statistics
 """
 from __future__ import annotations
 
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -26,6 +25,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from plan2vec.nets import make_encoder, pick_device, to_input
+from collect import atomic
 
 FORMAT_VERSION = 2
 
@@ -178,9 +178,7 @@ class GlobalMetric(nn.Module):
         """Atomic: a temporary file in the same folder, then os.replace."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        torch.save(self.blob(), tmp)
-        os.replace(tmp, path)
+        atomic.torch_save(self.blob(), path)
 
     def blob(self) -> dict:
         sd = {k: v.detach().cpu() for k, v in self.state_dict().items() if not k.startswith("trunk.")}

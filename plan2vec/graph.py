@@ -18,14 +18,14 @@ RUN/graph.json (config + report), RUN/figures/graph.png)
 from __future__ import annotations
 
 import json
-import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from scipy import sparse
+from collect import atomic
 
 EDGE_FLOOR = 1e-6
 FORMAT_VERSION = 1
@@ -211,10 +211,8 @@ class Graph:
             arrays["episode"] = self.episode
         if self.step is not None:
             arrays["step"] = self.step
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        with open(tmp, "wb") as fh:
+        with atomic.atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
-        os.replace(tmp, path)
 
     @classmethod
     def load(cls, path) -> "Graph":
@@ -518,12 +516,7 @@ def plot_graph(graph: Graph, ds, path, length=None, temporal=None, radius=None, 
         a.tick_params(labelsize=7)
     fig.suptitle(f"{ds.task}: graph neighbours (colour = trajectory)")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
-    os.replace(tmp, path)
+    atomic.save_figure(fig, path, dpi=dpi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -563,9 +556,7 @@ def main(args: GraphArgs) -> dict:
     out = {"config": asdict(cfg), "data": str(args.data), "timings": {k: round(v, 2) for k, v in timings.items()}}
     if not args.no_report:
         out["report"] = graph_report(g, ds, cfg.precision_quantile, figure_path=args.run / "figures" / "graph.png")
-    tmp = args.run / f".graph.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(out, indent=2))
-    os.replace(tmp, args.run / "graph.json")
+    atomic.write_json(args.run / "graph.json", out)
     r = out.get("report", {})
     print(f"graph: {g.n_nodes} nodes, {g.n_edges} edges in {timings['total_s']:.1f} s -> {args.run / 'graph.npz'}")
     if r:

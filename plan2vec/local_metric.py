@@ -23,7 +23,6 @@ RUN/figures/local_metric.png.
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from plan2vec.nets import make_encoder, pick_device, to_input
+from collect import atomic
 
 SAME, NEIGHBOUR, FAR = 0.0, 1.0, 2.0
 FORMAT_VERSION = 1
@@ -242,9 +242,7 @@ class LocalMetric(nn.Module):
         blob = {"format": FORMAT_VERSION, "config": asdict(self.cfg), "obs_shape": list(self.obs_shape),
                 "state_dict": {k: v.cpu() for k, v in self.state_dict().items()},
                 "neighbour_threshold": self.neighbour_threshold, "info": self.info}
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
+        atomic.torch_save(blob, path)
 
     @classmethod
     def load(cls, path, device=None) -> "LocalMetric":
@@ -281,9 +279,11 @@ def train_local_metric(ds, cfg: LocalMetricConfig, out_dir, progress: bool = Tru
     device = pick_device(cfg.device)
     obs = dataset_observations(ds, cfg.obs)
     train_frames, val_frames = ds.frames("train"), ds.frames("val")
-    if len(val_frames) == 0:
-        raise ValueError(f"{ds.root}: no validation episodes (episode i is validation when i % 10 == 9); "
-                         "collect at least 10 episodes")
+    n_val_eps = len(np.unique(ds.episode_id[val_frames]))
+    if n_val_eps < 2:
+        raise ValueError(f"{ds.root}: {n_val_eps} validation episode(s) (episode i is validation when "
+                         "i % 10 == 9); validating 'other episode' negatives needs at least 2: collect at "
+                         "least 20 episodes")
     mean = std = None
     if cfg.obs == "state":
         s = np.asarray(obs)[train_frames]
@@ -332,9 +332,7 @@ def train_local_metric(ds, cfg: LocalMetricConfig, out_dir, progress: bool = Tru
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
+    atomic.write_json(path, obj)
 
 
 def _ground_truth_distance(ds):
@@ -467,11 +465,7 @@ def _plot_validation(path, d3, f3, n_full, d_pos, f_pos, d_neg, f_neg, y, f, thr
     ax[2].plot(fpr, tpr); ax[2].plot([0, 1], [0, 1], color="gray", ls=":")
     ax[2].set(xlabel="false positive rate", ylabel="true positive rate", title=f"val ROC, AUC {auc:.3f}")
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+    atomic.save_figure(fig, path, dpi=90)
 
 
 # ---------------------------------------------------------------------------------------------

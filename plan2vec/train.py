@@ -22,6 +22,7 @@ summary.json score graph planning success on held-out pairs (plan2vec/evaluate.p
 from __future__ import annotations
 
 import os
+from collect import atomic
 
 # Threads that sleep instead of spinning at OpenMP barriers: on a shared 2-core machine spinning makes
 # small torch ops 10-100x slower (measured: MLP embedding of 20k states 0.05 s passive, 5 s spinning).
@@ -30,7 +31,6 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import copy
 import csv
-import json
 import platform
 import sys
 import time
@@ -122,9 +122,7 @@ class TrainConfig:
 
 # ---------------------------------------------------------------------------------------------
 def _atomic_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-    os.replace(tmp, path)
+    atomic.write_json(path, obj, default=_json_default)
 
 
 def _json_default(o):
@@ -140,15 +138,12 @@ def _json_default(o):
 
 
 def _atomic_npy(path: Path, a: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.npy")
-    np.save(tmp, a)
-    os.replace(tmp, path)
+    with atomic.atomic_path(path) as tmp:
+        np.save(tmp, a)
 
 
 def _atomic_torch(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    atomic.torch_save(obj, path)
 
 
 def _load_average() -> list[float] | None:

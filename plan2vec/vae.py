@@ -18,7 +18,6 @@ predicts the state) and RUN/figures/vae_recon.png.
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from plan2vec.nets import make_encoder, pick_device, to_input
+from collect import atomic
 
 FORMAT_VERSION = 1
 
@@ -241,9 +241,7 @@ class VAE(nn.Module):
         path.parent.mkdir(parents=True, exist_ok=True)
         blob = {"format": FORMAT_VERSION, "config": asdict(self.cfg), "obs_shape": list(self.obs_shape),
                 "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}, "info": self.info}
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
+        atomic.torch_save(blob, path)
 
     @classmethod
     def load(cls, path, device=None) -> "VAE":
@@ -331,9 +329,7 @@ def train_vae(ds, cfg: VAEConfig, out_dir, progress: bool = True) -> VAE:
     if model.is_image:
         plot_reconstructions(model, val_obs[np.linspace(0, len(val_obs) - 1, 8).astype(int)],
                              out_dir / "figures" / "vae_recon.png")
-    tmp = out_dir / f".vae.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, out_dir / "vae.json")
+    atomic.write_json(out_dir / "vae.json", report)
     return model
 
 
@@ -353,11 +349,7 @@ def plot_reconstructions(model: VAE, images: np.ndarray, path) -> None:
     ax[0, 0].set_title("val frames", fontsize=8, loc="left")
     ax[1, 0].set_title("reconstructions", fontsize=8, loc="left")
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, path)
+    atomic.save_figure(fig, path, dpi=80)
 
 
 @dataclass(kw_only=True)
@@ -378,9 +370,7 @@ def main(args: VAEArgs) -> dict:
     ds = open_dataset(args.data)
     args.out.mkdir(parents=True, exist_ok=True)
     cfg = VAEConfig(**{k: v for k, v in asdict(args).items() if k in VAEConfig.__dataclass_fields__})
-    tmp = args.out / f".vae_config.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps({"config": asdict(cfg), "data": str(args.data), "data_meta": ds.meta}, indent=2))
-    os.replace(tmp, args.out / "vae_config.json")
+    atomic.write_json(args.out / "vae_config.json", {"config": asdict(cfg), "data": str(args.data), "data_meta": ds.meta})
     train_vae(ds, cfg, args.out, progress=not args.no_progress)
     report = json.loads((args.out / "vae.json").read_text())
     print(f"VAE val reconstruction MSE {report['val_recon_mse']:.5f} (untrained {report['untrained_val_recon_mse']:.4f}), "

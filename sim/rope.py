@@ -134,8 +134,8 @@ def mirror_distance(a, b) -> np.ndarray:
     """Mean keypoint distance, minimised over b's order and its reverse. (..., 2K) x (..., 2K) -> (...)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    ka = a.reshape(a.shape[:-1] + (-1, 2))
-    kb = b.reshape(b.shape[:-1] + (-1, 2))
+    ka = a.reshape(a.shape[:-1] + (a.shape[-1] // 2, 2))  # explicit K: an empty batch reshapes too
+    kb = b.reshape(b.shape[:-1] + (b.shape[-1] // 2, 2))
     fwd = np.linalg.norm(ka - kb, axis=-1).mean(-1)
     rev = np.linalg.norm(ka - kb[..., ::-1, :], axis=-1).mean(-1)
     return np.minimum(fwd, rev)

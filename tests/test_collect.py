@@ -170,3 +170,14 @@ def test_frame_pairs_dataset(reference):
     assert 0.3 < labels.mean() < 0.7  # balanced positives / negatives
     assert np.all((offs[labels == 1] >= 1) & (offs[labels == 1] <= 3))
     np.testing.assert_array_equal(FramePairs(ds, "train", 3, seed=0)[17][1], pairs[17][1])
+
+
+def test_atomic_write_leaves_old_file_and_no_temporary_on_error(tmp_path):
+    from collect import atomic
+    p = atomic.write_json(tmp_path / "a.json", {"x": 1})
+    with pytest.raises(RuntimeError):
+        with atomic.atomic_path(p) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed mid-write")
+    assert json.loads(p.read_text()) == {"x": 1}
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["a.json"]

@@ -202,3 +202,9 @@ def test_cli_local_metric_then_graph(small_ds, tmp_path):
     bad = subprocess.run(base + ["plan2vec.graph", "--run", str(tmp_path / "nothing"), "--data", str(small_ds.root)],
                          cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode != 0 and "local_metric.pt" in bad.stderr
+
+
+def test_too_few_validation_episodes_is_a_clear_error(tmp_path):
+    ds = open_dataset(collect(CollectConfig(task="pointmass-open", n=500, seed=1), out=tmp_path / "d", progress=False))
+    with pytest.raises(ValueError, match="validation episode"):
+        train_local_metric(ds, LocalMetricConfig(steps=2), tmp_path / "run", progress=False)
