@@ -153,7 +153,9 @@ NOTES = [
     "is shaped like hop counts, which binary and local-metric costs fit directly while metric costs need "
     "the head to learn a warp. With `--obs state` (φ on true states) gt reached 100 % in ~700 updates "
     "(development run). Hence the default budget of 8000 updates for every reward. On the C-maze gt "
-    "plateaus at 81–85 % (the 16k row), below the 95 % target; binary and local-metric costs reach 100 %.",
+    "plateaued at 81–85 % with γ = 0.99 (the gt rows; the 16k row too): a discount makes cheap hops "
+    "between near-duplicate frames (the mass pinned at a wall) pull V down to c / (1 − γ); the default γ "
+    "for gt is now 1.0, which reaches 100 % (see 'Discount and metric costs' below).",
     "- **No-revisit greedy** is the headline: on these graphs even the true positions as latents leave plain "
     "greedy at ~90 % (open room), because the graph neighbourhood of a goal is irregular at the scale of "
     "one hop; memoryless greedy then oscillates next to the goal.",

@@ -47,12 +47,21 @@ class PlanningGameConfig:
     """soft variant: Boltzmann temperature T in units of the mean hop cost (T → 0 recovers hard)"""
     hindsight: int = 4
     """relabelled transitions per played hop (goals = later nodes of the same played path)"""
-    gamma: float = 0.99
-    """discount γ of the Bellman target"""
+    gamma: float | None = None
+    """discount γ of the Bellman target; default (None): 1.0 for the 'gt' reward, 0.99 otherwise. With
+    γ < 1 a back-and-forth over a hop of cost c has the fixed point V = c / (1 − γ): metric costs of
+    near-duplicate frames (the mass pinned at a wall: 7 % of the C-maze's gt edge costs < 0.2 mean hops)
+    then pull V far below the true cost-to-go there, and greedy paths sink into walls (gt on the C-maze:
+    63 % with 0.99, see docs/PLAN2VEC_FIGURES.md); binary costs (1 per hop) never bind"""
     terminal: Literal["last_hop", "zero"] = "last_hop"
     """goal term once x* reached g: 'last_hop' = cost(x*, g) (exact), 'zero' = 0 (Algorithm 2 as written)"""
     max_degree: int = 128
     """the game moves along at most this many lowest-cost edges per node (the reached test uses all)"""
+
+
+def default_gamma(reward: str) -> float:
+    """γ when --game.gamma is not given (see PlanningGameConfig.gamma)."""
+    return 1.0 if reward == "gt" else 0.99
 
 
 # ---------------------------------------------------------------------------------------------

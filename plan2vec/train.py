@@ -46,8 +46,8 @@ from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
 from plan2vec.graph import GraphConfig
 from plan2vec.local_metric import LocalMetricConfig
 from plan2vec.nets import pick_device
-from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, edge_costs,
-                                    graph_planning_success, play, sample_pairs, transitions_from_games)
+from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
+                                    edge_costs, graph_planning_success, play, sample_pairs, transitions_from_games)
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ["step", "epoch", "wall_s", "loss", "v_mean", "target_mean", "game_reached", "game_hops",
@@ -168,6 +168,8 @@ class ValueIteration:
                  device: str | torch.device = "auto", trunk=None, node_features: np.ndarray | None = None):
         if variant not in ("hard", "soft"):
             raise ValueError(f"variant must be 'hard' or 'soft', got {variant!r}")
+        if game.gamma is None:
+            raise ValueError("PlanningGameConfig.gamma is None: resolve it first (planning_game.default_gamma(reward))")
         self.tables, self.variant = tables, variant
         self.game, self.vi = game, vi
         self.device = device if isinstance(device, torch.device) else pick_device(device)
@@ -428,6 +430,8 @@ def train(cfg: TrainConfig) -> dict:
         torch.set_num_threads(cfg.threads)
     if hasattr(cfg.local_metric, "obs"):
         cfg.local_metric.obs = cfg.obs
+    if cfg.game.gamma is None:  # resolved before config.json is written, so the run records the value used
+        cfg.game.gamma = default_gamma(cfg.reward)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)

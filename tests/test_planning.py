@@ -17,8 +17,8 @@ from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
 from plan2vec.evaluate import heldout_pairs
 from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
-from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, edge_costs,
-                                    graph_planning_success, play, sample_pairs, transitions_from_games)
+from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
+                                    edge_costs, graph_planning_success, play, sample_pairs, transitions_from_games)
 from plan2vec.train import ValueIteration, ValueIterationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,6 +72,7 @@ def _vi(ds, graph, pairs, reward="binary", variant="hard", updates=600, seed=0, 
     cost, _ = edge_costs(graph.adj, reward, states, sim.make(ds.task).state_distance)
     tables = GraphTables(graph.adj, cost)
     s, g, _, train_nodes = pairs
+    game.setdefault("gamma", default_gamma(reward))
     return ValueIteration(states, tables, variant, 8, STATE_NET, PlanningGameConfig(**game),
                           ValueIterationConfig(updates=updates, eval_every=0), seed, train_nodes, (s, g), device="cpu")
 

@@ -200,7 +200,7 @@ def _results(root: Path) -> dict[str, list[dict]]:
 
 
 def test_leaderboard_sweep_on_ray_equals_local(cluster, tmp_path):
-    from eval.leaderboard import LeaderboardConfig, main
+    from eval.leaderboard import main
 
     ray_dir, loc_dir = tmp_path / "ray", tmp_path / "local"
     r = subprocess.run([sys.executable, str(ROOT / "eval" / "leaderboard.py"), "--run", "--backend", "ray",
