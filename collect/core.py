@@ -9,7 +9,6 @@ the same `collect_shard` as Ray tasks on a cluster); both write the same bytes.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import shutil
 import sys

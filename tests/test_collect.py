@@ -1,6 +1,5 @@
 """Collection: determinism across workers, resume after a kill, corrupt files named, CLI errors."""
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -21,7 +21,7 @@ from eval.closed_loop import ClosedLoopConfig, evaluate
 from eval.models import GraphView, RunModels, faiss_search
 from eval.oracle_graph import ground_truth_graph
 from eval.planners import GOAL, GreedyPlanner, InterpPlanner, RandomPlanner, ShortestPathPlanner
-from eval.scoring import EpisodeTracker, bootstrap_ci, summarise
+from eval.scoring import EpisodeTracker, bootstrap_ci
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = ROOT / "eval" / "closed_loop.py"
