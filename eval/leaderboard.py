@@ -421,6 +421,32 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
     return timings
 
 
+def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:
+    """Add one `--run` to `path`: the grid is often run in parts (tasks, then ablations), so the file
+    keeps every run (`runs`: its seconds, jobs, config, CPU count, code version), `jobs` = the latest
+    timing of each job over all runs, and `total_s` = the sum of the runs' wall times."""
+    import os
+
+    run = {"total_s": round(seconds, 1), "jobs": timings, "config": asdict(cfg), "cpu_count": os.cpu_count(),
+           "code_version": code_version(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    runs = []
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"error: {path}: not a readable timing file ({e}); move it away to start a new one")
+        runs = old.get("runs") or [{k: old[k] for k in ("total_s", "jobs", "config", "cpu_count", "code_version")
+                                    if k in old}]
+    runs.append(run)
+    jobs = {}
+    for r in runs:
+        jobs.update(r.get("jobs", {}))
+    out = {"total_s": round(sum(r.get("total_s", 0.0) for r in runs), 1), "jobs": jobs,
+           "config": run["config"], "runs": runs}
+    atomic_write_json(path, out)
+    return out
+
+
 def main(argv=None) -> list[dict]:
     import tyro
 
@@ -428,10 +454,7 @@ def main(argv=None) -> list[dict]:
     if cfg.run:
         t0 = time.time()
         timings = run_grid(cfg)
-        import os
-        atomic_write_json(Path(cfg.out) / "run_timings.json",
-                          {"total_s": round(time.time() - t0, 1), "jobs": timings, "config": asdict(cfg),
-                           "cpu_count": os.cpu_count(), "code_version": code_version()})
+        record_timings(Path(cfg.out) / "run_timings.json", timings, time.time() - t0, cfg)
     rows = build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
     print((Path(cfg.out) / "leaderboard.md").read_text())
     print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, success.png, success_vs_time.png")

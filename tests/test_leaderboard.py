@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from eval.common import write_jsonl
+from eval import leaderboard as lb
 from eval.leaderboard import build, load_results, tag_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,3 +112,19 @@ def test_cli_builds_the_tables(fixture_results):
     assert r.returncode == 0, r.stderr[-2000:]
     assert "| plan2vec-greedy | learned |" in r.stdout
     assert (root / "cli" / "leaderboard.csv").exists()
+
+
+def test_run_timings_accumulate_over_partial_runs(tmp_path):
+    """The grid is run in parts (tasks, then ablations): each --run adds to run_timings.json instead of
+    overwriting the earlier part; an unreadable file is an error that names it."""
+    path = tmp_path / "run_timings.json"
+    cfg = lb.LeaderboardConfig()
+    lb.record_timings(path, {"a/seed0": {"total": 10.0}}, 12.0, cfg)
+    lb.record_timings(path, {"b/seed0": {"total": 20.0}, "a/seed0": {"total": 11.0}}, 25.0, cfg)
+    t = json.loads(path.read_text())
+    assert t["total_s"] == 37.0 and len(t["runs"]) == 2
+    assert t["jobs"] == {"a/seed0": {"total": 11.0}, "b/seed0": {"total": 20.0}}
+    assert t["runs"][0]["jobs"] == {"a/seed0": {"total": 10.0}}
+    path.write_text("{not json")
+    with pytest.raises(SystemExit, match="run_timings.json"):
+        lb.record_timings(path, {}, 1.0, cfg)
