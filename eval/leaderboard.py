@@ -301,6 +301,14 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
 
 
 # ---------------------------------------------------------------------------------------------
+class GridFailed(SystemExit):
+    """Some jobs of a --run failed (the others ran); carries the timings of those that finished."""
+
+    def __init__(self, message: str, timings: dict):
+        super().__init__(message)
+        self.timings = timings
+
+
 def _run_job(cl, threads: int | None = None, after=None) -> dict:
     """prepare + evaluate one closed-loop job; returns its seconds per stage. As a Ray task: `threads`
     = its CPUs (torch threads, and those of a training it starts); `after` is the result of the job it
@@ -381,7 +389,8 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
                 failed.append(f"{label[done[0]]}: {str(e).strip().splitlines()[-1]}")
                 print(f"[leaderboard] {label[done[0]]} FAILED: {e}", flush=True)
         if failed:
-            raise SystemExit(f"error: {len(failed)} of {len(refs)} jobs failed:\n  " + "\n  ".join(failed))
+            raise GridFailed(f"error: {len(failed)} of {len(refs)} jobs failed:\n  " + "\n  ".join(failed),
+                             {label[r]: timings[label[r]] for r in refs if label[r] in timings})
         return {label[r]: timings[label[r]] for r in refs}
     finally:
         if started:
@@ -413,11 +422,19 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
         jobs.append((task, seed, tag, cl))
     if cfg.backend == "ray":
         return _run_grid_ray(cfg, jobs)
-    timings = {}
-    for task, seed, tag, cl in jobs:
-        secs = _run_job(cl)
-        timings[f"{task}/seed{seed}{'-' + tag if tag else ''}"] = secs
+    timings, failed = {}, []
+    for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
+        label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
+        try:
+            secs = _run_job(cl)
+        except (SystemExit, Exception) as e:
+            failed.append(f"{label}: {str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__}")
+            print(f"[leaderboard] {label} FAILED: {e}", flush=True)
+            continue
+        timings[label] = secs
         print(f"[leaderboard] {task} seed {seed} {tag or 'default'}: {secs}", flush=True)
+    if failed:
+        raise GridFailed(f"error: {len(failed)} of {len(jobs)} jobs failed:\n  " + "\n  ".join(failed), timings)
     return timings
 
 
@@ -453,7 +470,12 @@ def main(argv=None) -> list[dict]:
     cfg = tyro.cli(LeaderboardConfig, args=argv)
     if cfg.run:
         t0 = time.time()
-        timings = run_grid(cfg)
+        try:
+            timings = run_grid(cfg)
+        except GridFailed as e:  # keep what finished: its timings and tables; then fail
+            record_timings(Path(cfg.out) / "run_timings.json", e.timings, time.time() - t0, cfg)
+            build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
+            raise
         record_timings(Path(cfg.out) / "run_timings.json", timings, time.time() - t0, cfg)
     rows = build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
     print((Path(cfg.out) / "leaderboard.md").read_text())

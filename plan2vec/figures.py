@@ -61,6 +61,9 @@ def goal_positions(env, k: int = 3) -> np.ndarray:
     arena = _arena(env)
     c = np.linspace(-0.7 * arena, 0.7 * arena, k)
     out = []
+    f = np.linspace(-0.95 * arena, 0.95 * arena, 96)  # fallback: the nearest free point of a fine grid
+    fine = np.stack(np.meshgrid(f, f), -1).reshape(-1, 2)
+    fine = fine[env.free_space(fine, margin=0.02)]
     for y in c[::-1]:
         for x in c:
             p = np.array([x, y])
@@ -68,6 +71,8 @@ def goal_positions(env, k: int = 3) -> np.ndarray:
                 if env.free_space(p + [0, dy]):
                     p = p + [0, dy]
                     break
+            else:  # e.g. the ring's centre: deep inside a wall block
+                p = fine[np.argmin(np.linalg.norm(fine - p, axis=1))]
             out.append(p)
     return np.array(out)
 

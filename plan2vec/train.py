@@ -546,6 +546,11 @@ def train(cfg: TrainConfig) -> dict:
             write_figures(out, ds, graph, vi.net, node_latents, eval_tables, horizon=cfg.game.horizon)
         except NotImplementedError as e:  # a task that cannot render arbitrary states
             log(f"figures skipped: {e}")
+        except Exception as e:  # a by-product: never lose a finished run's summary to a plotting error
+            import traceback
+            traceback.print_exc()
+            log(f"figures FAILED ({type(e).__name__}: {e}); the run itself is complete")
+            summary["figures_error"] = f"{type(e).__name__}: {e}"
         summary["seconds"]["figures"] = round(time.time() - t_fig, 1)
     summary["seconds"]["total_this_session"] = round(time.time() - t_start, 1)
     _atomic_json(out / "summary.json", summary)

@@ -128,3 +128,22 @@ def test_run_timings_accumulate_over_partial_runs(tmp_path):
     path.write_text("{not json")
     with pytest.raises(SystemExit, match="run_timings.json"):
         lb.record_timings(path, {}, 1.0, cfg)
+
+
+def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
+    """One failing (task, seed) job must not stop the rest of a multi-hour grid: the others run, then
+    the run fails naming the job, with the finished jobs' timings kept."""
+    ran = []
+
+    def fake_job(cl, threads=None, after=None):
+        ran.append((cl.task, cl.seed))
+        if cl.seed == 0:
+            raise SystemExit("error: training plan2vec failed (exit 1)")
+        return {"total": 1.0}
+
+    monkeypatch.setattr(lb, "_run_job", fake_job)
+    cfg = lb.LeaderboardConfig(run=True, tasks=("pointmass-open",), seeds=(0, 1), ablations=False, root=tmp_path)
+    with pytest.raises(lb.GridFailed, match="pointmass-open/seed0: error: training plan2vec failed") as e:
+        lb.run_grid(cfg)
+    assert ran == [("pointmass-open", 0), ("pointmass-open", 1)]
+    assert e.value.timings == {"pointmass-open/seed1": {"total": 1.0}}

@@ -248,3 +248,18 @@ def test_cli_resume_continues_the_step_count(small_ds, tmp_path):
     assert steps[0] == 10 and steps[-1] == 80 and 40 in steps
     assert all(b >= a for a, b in zip(steps, steps[1:]))  # one continuous learning curve
     assert json.loads((run / "summary.json").read_text())["steps"] == 80
+
+
+@pytest.mark.parametrize("task", ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms"])
+def test_value_map_goals_lie_in_free_space(task):
+    """The value-map figure renders its 3 × 3 goals as states: each must be a free position (the ring's
+    centre is a wall block; a goal there once crashed training at its last step)."""
+    import sim
+    from plan2vec.figures import goal_positions
+    env = sim.make(task)
+    try:
+        g = goal_positions(env, 3)
+        assert g.shape == (9, 2) and env.free_space(g).all(), g
+        assert len(np.unique(g.round(3), axis=0)) == 9
+    finally:
+        env.close()
