@@ -46,10 +46,15 @@ class InverseModelConfig:
     for the point mass, first for the rope)"""
     obs: Literal["image", "state"] = "image"
     """observations: images (the end-to-end servo) or ground-truth states (a diagnostic)"""
-    steps: int = 1000
-    """optimiser steps (600 already gave 100% with the oracle planner on pointmass-open)"""
-    batch: int = 128
-    """pairs per step"""
+    arch: Literal["auto", "regress", "heatmap"] = "auto"
+    """'regress': a CNN with an MLP head regresses the action; 'heatmap': pick and place as heatmaps of
+    a fully convolutional net (eval/pick_place_model.py; pick-and-place tasks, images); auto: heatmap
+    for the rope, regress otherwise"""
+    steps: int | None = None
+    """optimiser steps (default 1000 regress — 600 already gave 100% with the oracle planner on
+    pointmass-open — and 1500 heatmap)"""
+    batch: int | None = None
+    """pairs per step (default 128 regress, 32 heatmap: a U-Net at 32 px costs ~10x a step of the CNN)"""
     lr: float = 1e-3
     """Adam learning rate (one-cycle schedule)"""
     downsample: int = 2
@@ -76,6 +81,21 @@ def resolve(cfg: InverseModelConfig, task: str) -> tuple[int, str]:
     if k < 1:
         raise ValueError(f"k_max must be at least 1, got {k}")
     return int(k), target
+
+
+def resolve_arch(cfg: InverseModelConfig, task: str) -> tuple[str, int, int]:
+    """(architecture, steps, batch) with the defaults filled in; errors for combinations that make no sense."""
+    rope = task.startswith("rope")
+    arch = cfg.arch if cfg.arch != "auto" else ("heatmap" if rope and cfg.obs == "image" else "regress")
+    if arch == "heatmap":
+        k, target = resolve(cfg, task)
+        if not rope or cfg.obs != "image" or target != "first" or k != 1:
+            raise ValueError(f"arch 'heatmap' predicts one pick-and-place from two images: it needs the rope, "
+                             f"obs 'image', target 'first' and k_max 1 (got task {task!r}, obs {cfg.obs!r}, "
+                             f"target {target!r}, k_max {k})")
+    steps = cfg.steps if cfg.steps is not None else (1500 if arch == "heatmap" else 1000)
+    batch = cfg.batch if cfg.batch is not None else (32 if arch == "heatmap" else 128)
+    return arch, int(steps), int(batch)
 
 
 class InverseModel(nn.Module):
@@ -118,6 +138,12 @@ class InverseModel(nn.Module):
         """Prepared inputs → actions in [-1, 1] units of the half range."""
         return torch.tanh(self.net(torch.cat([a, b, b - a], 1)))
 
+    def loss(self, current, target, actions: np.ndarray, rng=None) -> torch.Tensor:
+        """MSE in units of the half action range."""
+        y = torch.as_tensor(np.asarray(actions, np.float32), device=self.device)
+        pred = self.forward_normalised(self._prep(current), self._prep(target))
+        return (pred - (y - self.a_mid) / self.a_half).pow(2).mean()
+
     @torch.no_grad()
     def predict(self, current, target) -> np.ndarray:
         """current, target: (B, ...) observations → (B, A) float64 actions within the action bounds."""
@@ -137,8 +163,15 @@ class InverseModel(nn.Module):
         atomic.torch_save(blob, path)
 
     @classmethod
-    def load(cls, path, device=None) -> "InverseModel":
-        blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    def load(cls, path, device=None):
+        """An inverse model file of either architecture (InverseModel or PickPlaceModel)."""
+        try:
+            blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+        except Exception as e:
+            raise ValueError(f"{path}: not a readable inverse model file ({type(e).__name__}: {e})") from None
+        if blob.get("arch") == "heatmap":
+            from eval.pick_place_model import PickPlaceModel
+            return PickPlaceModel.from_blob(blob, device)
         m = cls(blob["obs_shape"], blob["action_low"], blob["action_high"], widths=tuple(blob["widths"]),
                 hidden=blob["hidden"], downsample=blob.get("downsample", 1))
         m.load_state_dict(blob["state_dict"])
@@ -147,8 +180,26 @@ class InverseModel(nn.Module):
         return m.to(dev).eval()
 
 
-def _make(obs_shape, low, high, cfg: InverseModelConfig, mean=None, std=None) -> InverseModel:
+def _make(obs_shape, low, high, cfg: InverseModelConfig, mean=None, std=None, arch: str = "regress"):
+    if arch == "heatmap":
+        from eval.pick_place_model import PickPlaceModel
+        from sim.rope import VIEW_HALF
+        return PickPlaceModel(obs_shape, low, high, VIEW_HALF, res=obs_shape[0] // cfg.downsample)
     return InverseModel(obs_shape, low, high, cfg.widths, cfg.hidden, mean, std, cfg.downsample)
+
+
+def pick_place_errors(ds, frames: np.ndarray, pred: np.ndarray, true: np.ndarray) -> dict:
+    """Pick-and-place diagnostics in metres: median pick and place errors, and the fraction of
+    predicted picks within the grasp radius of the rope's centre line in the frame they act on."""
+    from sim.rope import RopeParams
+    kp = np.asarray(ds.states)[frames].reshape(len(frames), -1, 2)
+    p = pred[:, None, :2]
+    a, b = kp[:, :-1], kp[:, 1:]
+    t = np.clip(((p - a) * (b - a)).sum(-1) / np.maximum(((b - a) ** 2).sum(-1), 1e-12), 0, 1)
+    dist = np.linalg.norm(a + t[..., None] * (b - a) - p, axis=-1).min(1)
+    return {"val_pick_error_median_m": float(np.median(np.linalg.norm(pred[:, :2] - true[:, :2], axis=1))),
+            "val_place_error_median_m": float(np.median(np.linalg.norm(pred[:, 2:] - true[:, 2:], axis=1))),
+            "val_pick_on_rope": float(np.mean(dist <= RopeParams().grasp_radius))}
 
 
 class PairSampler:
@@ -202,33 +253,33 @@ def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = 
     low, high = np.asarray(env.action_low), np.asarray(env.action_high)
     env.close()
     k_max, target = resolve(cfg, ds.task)
+    arch, steps, batch = resolve_arch(cfg, ds.task)
     device = pick_device(cfg.device)
     X = _obs_array(ds, cfg.obs)
     mean = std = None
     if cfg.obs == "state":
         s = np.asarray(ds.states)[ds.frames("train")]
         mean, std = s.mean(0), s.std(0) + 1e-6
-    model = _make(X.shape[1:], low, high, cfg, mean, std).to(device)
+    model = _make(X.shape[1:], low, high, cfg, mean, std, arch).to(device)
     half, mid = (high - low) / 2, (high + low) / 2
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=max(1, cfg.steps), pct_start=0.1)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=max(1, steps), pct_start=0.1)
     train = PairSampler(ds, "train", k_max, target, cfg.seed, low, high)
+    aug_rng = np.random.default_rng(cfg.seed + 2)
     t0 = time.time()
-    bar = tqdm(range(cfg.steps), desc="inverse model", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(range(steps), desc=f"inverse model ({arch})", disable=not progress, dynamic_ncols=True)
     model.train()
     losses = []
     for _ in bar:
-        i, j, y = train.sample(cfg.batch)
-        yt = torch.as_tensor((y - mid) / half, dtype=torch.float32, device=device)
-        pred = model.forward_normalised(model._prep(np.asarray(X[i])), model._prep(np.asarray(X[j])))
-        loss = (pred - yt).pow(2).mean()
+        i, j, y = train.sample(batch)
+        loss = model.loss(np.asarray(X[i]), np.asarray(X[j]), y, aug_rng)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         losses.append(float(loss.detach()))
         if len(losses) % 50 == 0:
-            bar.set_postfix(mse=f"{np.mean(losses[-50:]):.4f}")
+            bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
     model.eval()
     val = PairSampler(ds, "val", k_max, target, cfg.seed + 1, low, high)
     i, j, y = val.sample(cfg.val_pairs)
@@ -239,12 +290,15 @@ def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = 
     const = (ytrain.mean(0) - mid) / half
     cos = (pn * yn).sum(1) / np.maximum(np.linalg.norm(pn, axis=1) * np.linalg.norm(yn, axis=1), 1e-9)
     report = {"format": FORMAT_VERSION, "task": ds.task, "data": str(ds.root), "n_frames": len(ds),
-              "config": asdict(cfg), "k_max": k_max, "target": target,
+              "config": asdict(cfg), "arch": arch, "steps": steps, "batch": batch, "k_max": k_max, "target": target,
               "val_mse": float(((pn - yn) ** 2).mean()), "val_mse_constant": float(((const - yn) ** 2).mean()),
-              "val_cosine_median": float(np.median(cos)), "train_mse_last": float(np.mean(losses[-100:])),
+              "val_cosine_median": float(np.median(cos)), "train_loss_last": float(np.mean(losses[-100:])),
               "train_seconds": round(time.time() - t0, 1)}
+    if arch == "heatmap" or (ds.task.startswith("rope") and target == "first" and cfg.obs == "image"):
+        report.update(pick_place_errors(ds, i, pred, y))
     model.info = report
-    model.save(out_path, extra={"config": asdict(cfg), "k_max": k_max, "target": target, "obs": cfg.obs})
+    model.save(out_path, extra={"config": asdict(cfg), "k_max": k_max, "target": target, "obs": cfg.obs,
+                                "arch": arch})
     from eval.common import atomic_write_json
     atomic_write_json(out_path.with_suffix(".json"), report)
     return model

@@ -94,6 +94,22 @@ TABLE_RGBA = (0.86, 0.83, 0.76, 1.0)
 ROPE_RGBA = (0.75, 0.12, 0.10, 1.0)
 
 
+def table_to_pixel(xy, size: int) -> np.ndarray:
+    """Table coordinates (..., 2) in metres → continuous image coordinates (..., 2) = (row, col) of a
+    size × size top-down image (pixel i spans [i, i + 1)). The camera is orthographic, looks straight
+    down at the origin with +y up in the image, and sees x, y in [-VIEW_HALF, VIEW_HALF]."""
+    xy = np.asarray(xy, dtype=np.float64)
+    s = size / (2 * VIEW_HALF)
+    return np.stack([(VIEW_HALF - xy[..., 1]) * s, (xy[..., 0] + VIEW_HALF) * s], -1)
+
+
+def pixel_to_table(rc, size: int) -> np.ndarray:
+    """Inverse of `table_to_pixel`."""
+    rc = np.asarray(rc, dtype=np.float64)
+    s = (2 * VIEW_HALF) / size
+    return np.stack([rc[..., 1] * s - VIEW_HALF, VIEW_HALF - rc[..., 0] * s], -1)
+
+
 class RopeBlowUp(RuntimeError):
     """Raised inside the simulation loop when the soft body leaves the physical regime."""
 

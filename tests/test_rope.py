@@ -7,7 +7,7 @@ import pytest
 
 import sim
 from collect.rope_policy import RopeRandomPolicy
-from sim.rope import PICK_BOUND, PLACE_BOUND, VIEW_HALF, RopeEnv, mirror_distance
+from sim.rope import PICK_BOUND, PLACE_BOUND, RopeEnv, mirror_distance, pixel_to_table, table_to_pixel
 
 
 @pytest.fixture(scope="module")
@@ -76,9 +76,10 @@ def test_keypoints_lie_on_the_drawn_rope(straight):
     assert 60 < rope.sum() < 300  # ~32 x 3 px
     rows, cols = np.nonzero(rope)
     n = straight.image_size
-    for x, y in info["state"].reshape(-1, 2):
-        c, r = (x + VIEW_HALF) / (2 * VIEW_HALF) * n - 0.5, (VIEW_HALF - y) / (2 * VIEW_HALF) * n - 0.5
+    kp = info["state"].reshape(-1, 2)
+    for r, c in table_to_pixel(kp, n) - 0.5:  # pixel centres sit at index + 0.5
         assert np.hypot(cols - c, rows - r).min() < 1.5
+    np.testing.assert_allclose(pixel_to_table(table_to_pixel(kp, n), n), kp, atol=1e-12)
 
 
 def test_replay_reset_is_exact(env):

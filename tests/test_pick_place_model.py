@@ -1,0 +1,95 @@
+"""The rope's heatmap inverse model (eval/pick_place_model.py): coordinate maps, the symmetries used for
+augmentation, decoding, and that it learns to localise a pick and a place from image pairs."""
+import numpy as np
+import pytest
+import torch
+
+from eval.inverse_model import InverseModel
+from eval.pick_place_model import PickPlaceModel, d4_transform
+from sim.rope import PLACE_BOUND, VIEW_HALF, table_to_pixel
+
+LOW = np.array([-0.25, -0.25, -PLACE_BOUND, -PLACE_BOUND])
+HIGH = -LOW
+
+
+def _dot_images(rc_cells, size, res):
+    """(B, size, size, 3) uint8 images with a white 2x2-cell square at each continuous (row, col)."""
+    k = size // res
+    img = np.zeros((len(rc_cells), size, size, 3), np.uint8)
+    for b, (r, c) in enumerate(rc_cells):
+        r0, c0 = int(r * k) - k, int(c * k) - k
+        img[b, max(r0, 0):r0 + 2 * k, max(c0, 0):c0 + 2 * k] = 255
+    return img
+
+
+def test_cell_mapping_matches_the_simulator_camera():
+    m = PickPlaceModel((64, 64, 3), LOW, HIGH, VIEW_HALF, res=32)
+    xy = np.random.default_rng(0).uniform(-0.25, 0.25, (50, 2))
+    np.testing.assert_allclose(m.to_cells(xy), table_to_pixel(xy, 32), atol=1e-12)
+    np.testing.assert_allclose(m.to_table(m.to_cells(xy)), xy, atol=1e-12)
+
+
+@pytest.mark.parametrize("t", range(8))
+def test_symmetries_move_points_with_the_image(t):
+    """Each of the 8 transforms carries a mark drawn at a point to the transformed point."""
+    res = 16
+    rc = np.array([[[3.5, 10.5], [12.5, 5.5]]])  # pick, place (cell centres)
+    a = torch.zeros(1, 1, res, res)
+    b = torch.zeros(1, 1, res, res)
+    a[0, 0, 3, 10] = 1
+    b[0, 0, 12, 5] = 1
+    a2, b2, rc2 = d4_transform(a, b, rc, t % 4, t >= 4, res)
+    for img, p in ((a2, rc2[0, 0]), (b2, rc2[0, 1])):
+        r, c = np.unravel_index(int(img[0, 0].argmax()), (res, res))
+        assert (r + 0.5, c + 0.5) == tuple(p), (t, r, c, p)
+
+
+def test_decode_one_hot_gives_the_cell_centre_and_predict_stays_in_bounds():
+    m = PickPlaceModel((32, 32, 3), LOW, HIGH, VIEW_HALF, res=16)
+    logits = torch.full((1, 2, 16, 16), -30.0)
+    logits[0, 0, 4, 9] = 30.0
+    logits[0, 1, 15, 0] = 30.0
+    np.testing.assert_allclose(m.decode(logits)[0], [[4.5, 9.5], [15.5, 0.5]], atol=1e-4)
+    act = m.predict(np.zeros((3, 32, 32, 3), np.uint8), np.zeros((3, 32, 32, 3), np.uint8))
+    assert act.shape == (3, 4) and (act >= LOW - 1e-9).all() and (act <= HIGH + 1e-9).all()
+
+
+def test_learns_to_localise_pick_and_place(tmp_path):
+    """Images with a mark at the pick (current) and at the place (target): after 250 steps the
+    predicted points are within 1.5 cells, against ~5 cells for the best constant; save/load (through
+    the servo's loader) keeps the predictions."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    size, res = 32, 16
+    m = PickPlaceModel((size, size, 3), LOW, HIGH, VIEW_HALF, res=res, width=16)
+
+    def batch(n):
+        act = np.concatenate([rng.uniform(-0.2, 0.2, (n, 2)), rng.uniform(-0.14, 0.14, (n, 2))], 1)
+        rc = m.to_cells(act.reshape(-1, 2, 2))
+        return _dot_images(rc[:, 0], size, res), _dot_images(rc[:, 1], size, res), act
+
+    opt = torch.optim.Adam(m.parameters(), 3e-3)
+    m.train()
+    for _ in range(250):
+        a, b, y = batch(32)
+        loss = m.loss(a, b, y, rng)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    a, b, y = batch(200)
+    pred = m.predict(a, b)
+    cell = 2 * VIEW_HALF / res
+    err = np.linalg.norm((pred - y).reshape(-1, 2, 2), axis=-1) / cell
+    const = np.linalg.norm((y - y.mean(0)).reshape(-1, 2, 2), axis=-1) / cell
+    assert np.median(err) < 1.5 and np.median(const) > 4, (np.median(err), np.median(const))
+    m.save(tmp_path / "inv.pt")
+    m2 = InverseModel.load(tmp_path / "inv.pt", "cpu")
+    assert isinstance(m2, PickPlaceModel)
+    np.testing.assert_allclose(m2.predict(a, b), pred, atol=1e-6)
+
+
+def test_unreadable_model_file_names_it(tmp_path):
+    bad = tmp_path / "inverse_model.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="inverse_model.pt"):
+        InverseModel.load(bad)
