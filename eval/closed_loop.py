@@ -325,9 +325,15 @@ def agent_key(cfg: ClosedLoopConfig) -> str:
     return hashlib.sha256(json.dumps({k: getattr(cfg, k) for k in AGENT_FIELDS}, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
+def file_sha(path: Path) -> str:
+    """Short content hash of a file (names the inverse model a learned-servo result was made with)."""
+    import hashlib
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+
+
+def _complete(path: Path, es, n: int, key: str, inverse_sha: str | None = None) -> list[dict] | None:
     """The records of an existing result file when it covers the same episode set with the same agent
-    settings, else None."""
+    settings (and, for the learned servo, the same inverse model file), else None."""
     if not path.exists():
         return None
     try:
@@ -338,6 +344,8 @@ def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
         return None
     if any(r.get("agent_key") != key for r in recs):  # other (or unrecorded) agent settings
         return None
+    if inverse_sha is not None and any(r.get("inverse_model_sha") != inverse_sha for r in recs):
+        return None  # made with another (or an unrecorded) inverse model
     return recs
 
 
@@ -391,12 +399,14 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None)
     meta = {"data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
             "variant": getattr(models, "variant", {}) if models is not None else {},
-            "inverse_model": str(inverse_path) if inverse_path else None}
+            "inverse_model": str(inverse_path) if inverse_path else None,
+            "inverse_model_sha": file_sha(inverse_path) if inverse_path else None}
     summaries = []
     for method, servo in jobs(cfg):
         stem = f"{method}--{servo}--{name}"
         out_dir = Path(cfg.results) / cfg.task
-        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, agent_key(cfg))
+        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, agent_key(cfg),
+                                                    meta["inverse_model_sha"] if servo == "learned" else None)
         if recs is not None:
             print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
             summaries.append({**recs[0], **summarise(recs), "records": recs})

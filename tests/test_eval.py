@@ -323,3 +323,26 @@ def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
     timing = json.loads((task / "closed_loop--seed0.timing.json").read_text())
     assert {"collect", "train", "vae", "inverse_model", "evaluate"} <= set(timing["seconds"])
     assert "| plan2vec-greedy | learned |" in out.stdout
+
+
+def test_learned_servo_results_are_not_reused_with_another_inverse_model(tmp_path):
+    """A result file is reused only when made with the same inverse model file (content hash): a
+    retrained servo must re-run its episodes, not inherit the old numbers."""
+    from eval.closed_loop import _complete, file_sha
+    from eval.common import write_jsonl
+
+    class Episodes:
+        def fingerprint(self):
+            return "fp"
+
+    inv = tmp_path / "inverse_model.pt"
+    inv.write_bytes(b"model one")
+    sha = file_sha(inv)
+    path = tmp_path / "plan2vec-greedy--learned--seed0.jsonl"
+    write_jsonl(path, [{"episodes_fingerprint": "fp", "agent_key": "k", "inverse_model_sha": sha}] * 3)
+    assert _complete(path, Episodes(), 3, "k", sha) is not None
+    inv.write_bytes(b"model two")
+    assert _complete(path, Episodes(), 3, "k", file_sha(inv)) is None
+    assert _complete(path, Episodes(), 3, "k", None) is not None  # the oracle servo uses no model
+    write_jsonl(path, [{"episodes_fingerprint": "fp", "agent_key": "k"}] * 3)  # unrecorded model
+    assert _complete(path, Episodes(), 3, "k", sha) is None

@@ -55,13 +55,13 @@ def test_decode_one_hot_gives_the_cell_centre_and_predict_stays_in_bounds():
 
 
 def test_learns_to_localise_pick_and_place(tmp_path):
-    """Images with a mark at the pick (current) and at the place (target): after 250 steps the
-    predicted points are within 1.5 cells, against ~5 cells for the best constant; save/load (through
+    """Images with a mark at the pick (current) and at the place (target): after 150 steps the
+    predicted points are within 1 cell (median), against ~4 cells for the best constant; save/load (through
     the servo's loader) keeps the predictions."""
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     size, res = 32, 16
-    m = PickPlaceModel((size, size, 3), LOW, HIGH, VIEW_HALF, res=res, width=16)
+    m = PickPlaceModel((size, size, 3), LOW, HIGH, VIEW_HALF, res=res, width=8)
 
     def batch(n):
         act = np.concatenate([rng.uniform(-0.2, 0.2, (n, 2)), rng.uniform(-0.14, 0.14, (n, 2))], 1)
@@ -70,7 +70,7 @@ def test_learns_to_localise_pick_and_place(tmp_path):
 
     opt = torch.optim.Adam(m.parameters(), 3e-3)
     m.train()
-    for _ in range(250):
+    for _ in range(150):
         a, b, y = batch(32)
         loss = m.loss(a, b, y, rng)
         opt.zero_grad()
@@ -81,7 +81,7 @@ def test_learns_to_localise_pick_and_place(tmp_path):
     cell = 2 * VIEW_HALF / res
     err = np.linalg.norm((pred - y).reshape(-1, 2, 2), axis=-1) / cell
     const = np.linalg.norm((y - y.mean(0)).reshape(-1, 2, 2), axis=-1) / cell
-    assert np.median(err) < 1.5 and np.median(const) > 4, (np.median(err), np.median(const))
+    assert np.median(err) < 1.0 and np.median(const) > 3, (np.median(err), np.median(const))  # measured 0.4, 4.0
     m.save(tmp_path / "inv.pt")
     m2 = InverseModel.load(tmp_path / "inv.pt", "cpu")
     assert isinstance(m2, PickPlaceModel)
