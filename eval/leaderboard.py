@@ -77,6 +77,9 @@ class LeaderboardConfig:
     """--run: frames per data set (one data set per task, seed 0)"""
     episodes: int | None = None
     """--run: first n evaluation episodes only (default all)"""
+    main: bool = True
+    """--run: the default jobs (every task × seed, all methods and servos); --no-main with the ablations
+    runs only the ablation jobs (their inverse models come from the default runs, trained when missing)"""
     ablations: bool = True
     """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
     ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
@@ -404,7 +407,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
 
     root = Path(cfg.root).resolve()
     jobs = []  # (task, seed, ablation tag, closed-loop config)
-    specs = [(task, seed, "", cfg.methods, cfg.servos, ()) for task in cfg.tasks for seed in cfg.seeds]
+    specs = [(task, seed, "", cfg.methods, cfg.servos, ()) for task in cfg.tasks for seed in cfg.seeds] if cfg.main else []
     if cfg.ablations:
         for task in cfg.ablation_tasks:
             for tag, args in ABLATIONS.items():

@@ -147,3 +147,12 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
         lb.run_grid(cfg)
     assert ran == [("pointmass-open", 0), ("pointmass-open", 1)]
     assert e.value.timings == {"pointmass-open/seed1": {"total": 1.0}}
+
+
+def test_no_main_runs_only_the_ablation_jobs(tmp_path, monkeypatch):
+    ran = []
+    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: ran.append((cl.seed, cl.train_args)) or {})
+    cfg = lb.LeaderboardConfig(run=True, main=False, seeds=(0,), root=tmp_path)
+    timings = lb.run_grid(cfg)
+    assert sorted(timings) == sorted(f"pointmass-cmaze/seed0-{t}" for t in lb.ABLATIONS)
+    assert [a for _, a in ran] == [" ".join(v) for v in lb.ABLATIONS.values()]
