@@ -39,14 +39,15 @@ def _crash_for_test(shard: int) -> None:
     if not spec:
         return
     index, _, marker = spec.partition(":")
-    if int(index) != shard or os.path.exists(marker):
-        return
+    if int(index) != shard or (marker != "always" and os.path.exists(marker)):
+        return  # marker "always": every attempt dies (a shard that fails for good)
     real_fsync = os.fsync
 
     def fsync_then_die(fd):  # write_shard fsyncs every array file it writes
         real_fsync(fd)
-        with open(marker, "w") as f:
-            f.write(os.path.realpath(f"/proc/self/fd/{fd}"))
+        if marker != "always":
+            with open(marker, "w") as f:
+                f.write(os.path.realpath(f"/proc/self/fd/{fd}"))
         os._exit(1)
 
     os.fsync = fsync_then_die
@@ -68,11 +69,20 @@ def run_shards(shard_args: Iterable[tuple], address: str | None = None) -> Itera
     task = ray.remote(**opts)(_shard_task)
     pending = []
     try:
+        shard_args = list(shard_args)
         pending = [task.remote(*a) for a in shard_args]
+        shard_of = {ref: a[4] for ref, a in zip(pending, shard_args)}
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
-                yield ray.get(ref)
+                try:
+                    yield ray.get(ref)
+                except (ray.exceptions.RayError, OSError, ValueError, RuntimeError) as e:
+                    from collect.core import CollectError
+                    last = (str(e).strip().splitlines() or [type(e).__name__])[-1]
+                    raise CollectError(f"shard {shard_of[ref]} failed on Ray after {MAX_RETRIES} retries "
+                                       f"({type(e).__name__}: {last}); the finished shards are kept: run "
+                                       "the same command again to resume") from None
     finally:
         for ref in pending:  # interrupted, or a shard failed for good: stop the rest
             ray.cancel(ref)

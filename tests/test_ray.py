@@ -186,6 +186,21 @@ def test_worker_killed_mid_shard_is_retried(cluster, local_ds, tmp_path, monkeyp
     assert f"{SHARD_FRAMES}/{FRAMES}" in err and f"{FRAMES}/{FRAMES}" in err  # resumed at shard 1, finished
 
 
+def test_shard_that_fails_for_good_is_a_clear_error_and_keeps_the_rest(cluster, tmp_path, monkeypatch):
+    """Every attempt at shard 1 kills its worker: after the retries the collection stops with an error
+    naming the shard (not a Ray traceback); the shards finished before stay on disk, and the same
+    command without the fault resumes and completes the data set."""
+    from collect.core import CollectError
+    out = tmp_path / "ds"
+    monkeypatch.setenv("PLAN2VEC_TEST_CRASH_SHARD", "1:always")
+    with pytest.raises(CollectError, match=r"shard 1 failed on Ray after 3 retries.*run the same command again"):
+        collect(_cfg(backend="ray", address=cluster.address), out=out, progress=False)
+    assert not (out / "shards" / shard_name(1)).exists()
+    monkeypatch.delenv("PLAN2VEC_TEST_CRASH_SHARD")
+    collect(_cfg(backend="ray", address=cluster.address), out=out, progress=False)
+    assert open_dataset(out, verify=True).meta["complete"]
+
+
 # ---- leaderboard sweep ----------------------------------------------------------------------
 SWEEP = ["--tasks", "pointmass-open", "--seeds", "0", "1", "--methods", "oracle", "random", "--servos", "oracle",
          "--frames", "600", "--episodes", "3", "--no-ablations", "--n-boot", "100", "--no-progress"]
