@@ -100,6 +100,9 @@ class LeaderboardConfig:
     """--run --backend ray: address of a running cluster; default: join the local one or start one"""
     job_cpus: int = 1
     """--run --backend ray: CPUs per job (its torch threads, also for training what is missing)"""
+    threads: int | None = None
+    """--run --backend local: torch threads of every job and of the trainings it starts (default: the
+    closed loop's own, 2 for training); 1 when other jobs share the machine, or they thrash"""
     root: Path = ROOT
     """--run: folder that holds data/ and runs/ (with --backend ray, it and --results must be on
     storage every node mounts)"""
@@ -429,7 +432,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
     for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
         label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
         try:
-            secs = _run_job(cl)
+            secs = _run_job(cl, cfg.threads)
         except (SystemExit, Exception) as e:
             failed.append(f"{label}: {str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__}")
             print(f"[leaderboard] {label} FAILED: {e}", flush=True)
