@@ -462,4 +462,8 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    from collect.dataset import DatasetError
+    try:
+        main()
+    except (ValueError, FileNotFoundError, DatasetError) as e:  # bad input: one line that names it
+        raise SystemExit(f"error: {e}")

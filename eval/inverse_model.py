@@ -191,12 +191,9 @@ def _make(obs_shape, low, high, cfg: InverseModelConfig, mean=None, std=None, ar
 def pick_place_errors(ds, frames: np.ndarray, pred: np.ndarray, true: np.ndarray) -> dict:
     """Pick-and-place diagnostics in metres: median pick and place errors, and the fraction of
     predicted picks within the grasp radius of the rope's centre line in the frame they act on."""
-    from sim.rope import RopeParams
+    from sim.rope import RopeParams, polyline_distance
     kp = np.asarray(ds.states)[frames].reshape(len(frames), -1, 2)
-    p = pred[:, None, :2]
-    a, b = kp[:, :-1], kp[:, 1:]
-    t = np.clip(((p - a) * (b - a)).sum(-1) / np.maximum(((b - a) ** 2).sum(-1), 1e-12), 0, 1)
-    dist = np.linalg.norm(a + t[..., None] * (b - a) - p, axis=-1).min(1)
+    dist = np.array([polyline_distance(p, line) for p, line in zip(pred[:, :2], kp)])
     return {"val_pick_error_median_m": float(np.median(np.linalg.norm(pred[:, :2] - true[:, :2], axis=1))),
             "val_place_error_median_m": float(np.median(np.linalg.norm(pred[:, 2:] - true[:, 2:], axis=1))),
             "val_pick_on_rope": float(np.mean(dist <= RopeParams().grasp_radius))}
@@ -294,7 +291,7 @@ def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = 
               "val_mse": float(((pn - yn) ** 2).mean()), "val_mse_constant": float(((const - yn) ** 2).mean()),
               "val_cosine_median": float(np.median(cos)), "train_loss_last": float(np.mean(losses[-100:])),
               "train_seconds": round(time.time() - t0, 1)}
-    if arch == "heatmap" or (ds.task.startswith("rope") and target == "first" and cfg.obs == "image"):
+    if ds.task.startswith("rope") and target == "first" and cfg.obs == "image":  # every heatmap model too
         report.update(pick_place_errors(ds, i, pred, y))
     model.info = report
     model.save(out_path, extra={"config": asdict(cfg), "k_max": k_max, "target": target, "obs": cfg.obs,
@@ -332,4 +329,8 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from collect.dataset import DatasetError
+    try:
+        main()
+    except (ValueError, FileNotFoundError, DatasetError) as e:  # bad input: one line that names it
+        raise SystemExit(f"error: {e}")

@@ -307,6 +307,12 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
 
 
 # ---------------------------------------------------------------------------------------------
+def _last_line(e: BaseException) -> str:
+    """The last line of an exception's message (a Ray error carries the whole remote traceback)."""
+    lines = str(e).strip().splitlines()
+    return lines[-1] if lines else type(e).__name__
+
+
 class GridFailed(SystemExit):
     """Some jobs of a --run failed (the others ran); carries the timings of those that finished."""
 
@@ -392,7 +398,7 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
                 timings[label[done[0]]] = secs = ray.get(done[0])
                 print(f"[leaderboard] {label[done[0]]}: {secs}", flush=True)
             except Exception as e:  # the others go on; a job that waited for this one fails too
-                failed.append(f"{label[done[0]]}: {str(e).strip().splitlines()[-1]}")
+                failed.append(f"{label[done[0]]}: {_last_line(e)}")
                 print(f"[leaderboard] {label[done[0]]} FAILED: {e}", flush=True)
         if failed:
             raise GridFailed(f"error: {len(failed)} of {len(refs)} jobs failed:\n  " + "\n  ".join(failed),
@@ -426,6 +432,8 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
                               inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
                               progress=cfg.progress)
         jobs.append((task, seed, tag, cl))
+    if not jobs:
+        raise SystemExit("error: --run has no jobs (--no-main without ablations, or no tasks or seeds)")
     if cfg.backend == "ray":
         return _run_grid_ray(cfg, jobs)
     timings, failed = {}, []
@@ -434,7 +442,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
         try:
             secs = _run_job(cl, cfg.threads)
         except (SystemExit, Exception) as e:
-            failed.append(f"{label}: {str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__}")
+            failed.append(f"{label}: {_last_line(e)}")
             print(f"[leaderboard] {label} FAILED: {e}", flush=True)
             continue
         timings[label] = secs

@@ -15,8 +15,8 @@ and centred, the table plain, so they map a valid pair to a valid pair (only the
 breaks the symmetry, slightly). Measured on rope-n5000-s0 (docs/EVAL.md): pick error 2.0 cm median,
 place 1.8 cm, 100 % of picks on the rope, against 5.2 / 4.4 cm and 59 % for the regressing CNN.
 
-Table ↔ pixel mapping: `sim.rope.table_to_pixel`; the model stores `view_half` so that loading it
-needs nothing from the simulator.
+Table ↔ pixel mapping: `sim.rope.table_to_pixel` / `pixel_to_table` with the `view_half` stored in
+the model file.
 """
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ from torch.nn import functional as F
 
 from collect import atomic
 from plan2vec.nets import pick_device, to_input
+from sim.rope import pixel_to_table, table_to_pixel
 
 ARCH = "heatmap"
 WINDOW = 2  # decode: cells on each side of the most likely cell that enter the weighted mean
@@ -107,14 +108,12 @@ class PickPlaceModel(nn.Module):
     def device(self):
         return self.a_low.device
 
-    # table (metres) ↔ continuous (row, col) at self.res, as sim.rope.table_to_pixel
+    # table (metres) ↔ continuous (row, col) at self.res, with the view stored in the model
     def to_cells(self, xy: np.ndarray) -> np.ndarray:
-        s = self.res / (2 * self.view_half)
-        return np.stack([(self.view_half - xy[..., 1]) * s, (xy[..., 0] + self.view_half) * s], -1)
+        return table_to_pixel(xy, self.res, self.view_half)
 
     def to_table(self, rc: np.ndarray) -> np.ndarray:
-        s = (2 * self.view_half) / self.res
-        return np.stack([rc[..., 1] * s - self.view_half, self.view_half - rc[..., 0] * s], -1)
+        return pixel_to_table(rc, self.res, self.view_half)
 
     def _prep(self, x) -> torch.Tensor:
         t = to_input(x, self.device)

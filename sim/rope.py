@@ -94,20 +94,20 @@ TABLE_RGBA = (0.86, 0.83, 0.76, 1.0)
 ROPE_RGBA = (0.75, 0.12, 0.10, 1.0)
 
 
-def table_to_pixel(xy, size: int) -> np.ndarray:
+def table_to_pixel(xy, size: int, view_half: float = VIEW_HALF) -> np.ndarray:
     """Table coordinates (..., 2) in metres → continuous image coordinates (..., 2) = (row, col) of a
     size × size top-down image (pixel i spans [i, i + 1)). The camera is orthographic, looks straight
     down at the origin with +y up in the image, and sees x, y in [-VIEW_HALF, VIEW_HALF]."""
     xy = np.asarray(xy, dtype=np.float64)
-    s = size / (2 * VIEW_HALF)
-    return np.stack([(VIEW_HALF - xy[..., 1]) * s, (xy[..., 0] + VIEW_HALF) * s], -1)
+    s = size / (2 * view_half)
+    return np.stack([(view_half - xy[..., 1]) * s, (xy[..., 0] + view_half) * s], -1)
 
 
-def pixel_to_table(rc, size: int) -> np.ndarray:
+def pixel_to_table(rc, size: int, view_half: float = VIEW_HALF) -> np.ndarray:
     """Inverse of `table_to_pixel`."""
     rc = np.asarray(rc, dtype=np.float64)
-    s = (2 * VIEW_HALF) / size
-    return np.stack([rc[..., 1] * s - VIEW_HALF, VIEW_HALF - rc[..., 0] * s], -1)
+    s = (2 * view_half) / size
+    return np.stack([rc[..., 1] * s - view_half, view_half - rc[..., 0] * s], -1)
 
 
 class RopeBlowUp(RuntimeError):
@@ -348,7 +348,7 @@ class RopeEnv(Env):
         nodes = self._nodes()
         rc = self._ring_centres(nodes)
         pick, place = action[:2], action[2:]
-        if _polyline_distance(pick, rc[:, :2]) > pr.grasp_radius:
+        if polyline_distance(pick, rc[:, :2]) > pr.grasp_radius:
             self.stats["misses"] += 1
             return False
         ring = int(np.argmin(np.linalg.norm(rc[:, :2] - pick, axis=1)))
@@ -494,7 +494,7 @@ class RopeEnv(Env):
             pass
 
 
-def _polyline_distance(point: np.ndarray, line: np.ndarray) -> float:
+def polyline_distance(point: np.ndarray, line: np.ndarray) -> float:
     """Distance from a 2-D point to a polyline (N, 2)."""
     a, b = line[:-1], line[1:]
     ab = b - a

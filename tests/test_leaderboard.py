@@ -156,3 +156,9 @@ def test_no_main_runs_only_the_ablation_jobs(tmp_path, monkeypatch):
     timings = lb.run_grid(cfg)
     assert sorted(timings) == sorted(f"pointmass-cmaze/seed0-{t}" for t in lb.ABLATIONS)
     assert [a for _, a in ran] == [" ".join(v) for v in lb.ABLATIONS.values()]
+
+
+def test_run_with_no_jobs_is_an_error(tmp_path):
+    cfg = lb.LeaderboardConfig(run=True, main=False, ablations=False, root=tmp_path)
+    with pytest.raises(SystemExit, match="no jobs"):
+        lb.run_grid(cfg)

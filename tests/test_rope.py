@@ -7,7 +7,8 @@ import pytest
 
 import sim
 from collect.rope_policy import RopeRandomPolicy
-from sim.rope import PICK_BOUND, PLACE_BOUND, RopeEnv, mirror_distance, pixel_to_table, table_to_pixel
+from sim.rope import (PICK_BOUND, PLACE_BOUND, RopeEnv, mirror_distance, pixel_to_table, polyline_distance,
+                      table_to_pixel)
 
 
 @pytest.fixture(scope="module")
@@ -23,12 +24,6 @@ def env():
     e = sim.make("rope")
     yield e
     e.close()
-
-
-def _polyline_distance(p, kp):
-    a, b = kp[:-1], kp[1:]
-    t = np.clip(((p - a) * (b - a)).sum(1) / ((b - a) ** 2).sum(1), 0, 1)
-    return np.linalg.norm(a + t[:, None] * (b - a) - p, axis=1).min()
 
 
 def test_registered_with_contract_attributes():
@@ -52,7 +47,7 @@ def test_pick_on_rope_moves_it_and_pick_beside_does_not(straight):
     normal = np.array([-tangent[1], tangent[0]]) / np.linalg.norm(tangent)
     # beside the rope: 4 cm from its centre line (twice the grasp radius), placed far away
     beside = mid + 0.04 * normal
-    assert _polyline_distance(beside, kp) > 0.035
+    assert polyline_distance(beside, kp) > 0.035
     obs1, _, term, _, info1 = straight.step(np.r_[beside, beside + 0.1 * normal])
     assert not term and not info1["moved"]
     np.testing.assert_array_equal(info1["state"], info["state"])
