@@ -96,6 +96,15 @@ class ClosedLoopConfig:
     move (the median local metric f — ground truth: state distance — over consecutive-frame edges)"""
     max_hops: int = 8
     """most hops chained per decision"""
+    escape: bool = True
+    """stuck escape: when the image has not changed over `stuck_window` decisions, the waypoints chosen in
+    that window are banned for the rest of the episode and the planner picks another way (a servo pinned at
+    a wall corner — or a greedy planner on a ridge of V — otherwise repeats the same futile waypoints until
+    the budget ends). Uses only images; applies to every method and servo alike"""
+    stuck_window: int = 3
+    """decisions over which an unchanged image means stuck"""
+    stuck_change: float = 0.25
+    """stuck: mean |Δ pixel| over the window below this fraction of the data set's median one-step change"""
     interp_step: float = 1.0
     """plan2vec-interp: waypoint spacing along the latent line, in median latent edge lengths"""
     dijkstra_weight: Literal["hops", "metric"] = "metric"
@@ -208,10 +217,59 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
 
 
 # ---------------------------------------------------------------------------------------------
+# the stuck escape
+def image_step_change(ds, n: int = 4000, seed: int = 0) -> float:
+    """Median mean |Δ pixel| between consecutive frames of the data set's episodes (a typical one-step
+    image change; the stuck threshold's unit)."""
+    ep = ds.episode_id
+    idx = np.flatnonzero(ep[:-1] == ep[1:])
+    if len(idx) == 0:
+        raise ValueError(f"{getattr(ds, 'root', 'data set')}: no consecutive frames to calibrate the stuck escape")
+    idx = np.sort(np.random.default_rng(seed).choice(idx, size=min(n, len(idx)), replace=False))
+    a = np.asarray(ds.images[idx], dtype=np.float32)
+    b = np.asarray(ds.images[idx + 1], dtype=np.float32)
+    return float(np.median(np.abs(b - a).reshape(len(idx), -1).mean(1)))
+
+
+class StuckEscape:
+    """Bans the waypoints of a window in which the observation did not change (ClosedLoopConfig.escape).
+
+    Per decision: `update(obs)` before planning, `targeted(node)` after; `detections` counts the stuck
+    windows, `planner.banned` holds the banned nodes (reset per episode)."""
+
+    def __init__(self, planner, step_change: float, window: int = 3, change: float = 0.25):
+        if window < 1 or change < 0:
+            raise ValueError(f"stuck escape: window must be >= 1 and change >= 0 (got {window}, {change})")
+        self.planner, self.window = planner, int(window)
+        self.threshold = float(change) * float(step_change)
+        self.reset()
+
+    def reset(self) -> None:
+        self.history, self.targets, self.detections = [], [], 0
+        self.planner.banned = set()
+
+    def update(self, obs: np.ndarray) -> None:
+        obs = np.asarray(obs, dtype=np.float32)
+        self.history.append(obs)
+        if len(self.history) > self.window + 1:
+            self.history.pop(0)
+        if len(self.history) == self.window + 1 and np.abs(obs - self.history[0]).mean() < self.threshold:
+            self.detections += 1
+            self.planner.banned.update(n for n in self.targets if n >= 0)
+            self.history, self.targets = [obs], []  # judge the next waypoints over a fresh window
+
+    def targeted(self, node: int) -> None:
+        """The waypoint node chosen this decision (GOAL, < 0, is never banned)."""
+        self.targets.append(int(node))
+        if len(self.targets) > self.window:
+            self.targets.pop(0)
+
+
+# ---------------------------------------------------------------------------------------------
 # one method × servo over the episodes
 def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature_models=None, recorder=None,
-                    goal_img=None) -> dict:
-    """One closed-loop episode; returns its record (scores, times, waypoint count).
+                    goal_img=None, escape: StuckEscape | None = None) -> dict:
+    """One closed-loop episode; returns its record (scores, times, waypoint count, stuck detections).
 
     models: RunModels whose observation kind turns images into network inputs (None for the oracle)."""
     import time as _t
@@ -236,12 +294,18 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
     graph = planner.graph
     n_goal_wp, prev_wp = 0, None
     changes = 0
+    if escape is not None:
+        escape.reset()
     while not tr.done:
         a0 = _t.perf_counter()
+        if escape is not None:
+            escape.update(obs)
         cur = localiser.locate(obs, info)
         a1 = _t.perf_counter()
         node = planner.next(cur)
         a2 = _t.perf_counter()
+        if escape is not None:
+            escape.targeted(node)
         if node == GOAL:
             wp = Waypoint(GOAL, -1, goal_img, goal_state, True)
             n_goal_wp += 1
@@ -266,7 +330,8 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
     if recorder is not None:
         recorder.add(obs, info["state"], None, None, text=f"t={tr.steps} {'success' if tr.success else 'failure'}")
     rec = tr.record()
-    rec.update({"goal_node": int(goal_node), "goal_waypoints": n_goal_wp, "waypoint_changes": changes})
+    rec.update({"goal_node": int(goal_node), "goal_waypoints": n_goal_wp, "waypoint_changes": changes,
+                "stuck_detections": escape.detections if escape is not None else 0})
     return rec
 
 
@@ -289,6 +354,7 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
                            min_separation=cfg.min_separation, max_hops=cfg.max_hops, env=env)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
     servo = make_servo(servo_name, inverse_path, cfg.device)
+    escape = StuckEscape(planner, image_step_change(ds), cfg.stuck_window, cfg.stuck_change) if cfg.escape else None
     out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
     stem = f"{method}--{servo_name}--{name}"
     base = {"task": es.task, "method": method, "servo": servo_name, "name": name, "seed": cfg.seed,
@@ -305,7 +371,7 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
             if k < cfg.gifs else None
         r = rollout_episode(env, ds, ep, planner, localiser, servo, models=models,
                             feature_models=models if method in ("plan2vec-greedy", "plan2vec-interp", "vae") else None,
-                            recorder=rec_gif, goal_img=gimg)
+                            recorder=rec_gif, goal_img=gimg, escape=escape)
         if rec_gif is not None:
             rec_gif.save(out_dir / "gifs" / f"{stem}--ep{ep.id}.gif")
         records.append({**base, "episode": ep.id, "goal_image_match": match, **r})
@@ -316,7 +382,8 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
     return records, summary
 
 
-AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "interp_step", "dijkstra_weight", "localise_k")
+AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "interp_step", "dijkstra_weight", "localise_k",
+                "escape", "stuck_window", "stuck_change")
 
 
 def agent_key(cfg: ClosedLoopConfig) -> str:

@@ -15,7 +15,9 @@ for the learned servo, the goal state for the oracle servo).
 | random | a uniformly random neighbour |
 
 Waypoints are chained (see `Planner`) until at least `min_separation` from the current node;
-`lookahead` > 1 chains at least that many choices (a farther servo target).
+`lookahead` > 1 chains at least that many choices (a farther servo target). Nodes in `Planner.banned`
+(waypoints the closed loop's stuck escape saw the agent fail to move toward) are never chosen while an
+allowed alternative exists.
 """
 from __future__ import annotations
 
@@ -81,9 +83,17 @@ class Planner:
         self.min_separation = float(min_separation)
         self.max_hops = max(self.lookahead, int(max_hops))
         self.goal_node = None
+        self.banned: set[int] = set()  # waypoints the agent got stuck on (eval.closed_loop.StuckEscape)
 
     def begin(self, goal_node: int, goal_feature: np.ndarray | None = None) -> None:
         self.goal_node = int(goal_node)
+
+    def allowed(self, nodes: np.ndarray) -> np.ndarray:
+        """nodes without the banned ones (all of them when every one is banned)."""
+        if not self.banned or len(nodes) == 0:
+            return nodes
+        keep = ~np.isin(nodes, np.fromiter(self.banned, dtype=np.int64))
+        return nodes[keep] if keep.any() else nodes
 
     def near_goal(self, node: int) -> bool:
         return node == self.goal_node or self.graph.is_neighbour(node, self.goal_node)
@@ -128,7 +138,7 @@ class GreedyPlanner(Planner):
         self.zg = np.asarray(goal_feature if goal_feature is not None else self.z[goal_node], np.float32).reshape(-1)
 
     def _step(self, node):
-        nb = self.graph.neighbours(node)
+        nb = self.allowed(self.graph.neighbours(node))
         if len(nb) == 0:
             return GOAL
         v = ((self.z[nb] - self.zg) ** 2).sum(1)
@@ -172,7 +182,7 @@ class InterpPlanner(Planner):
         for _ in range(4):  # snapped waypoint too close to the current node: twice the step, up to 8x
             target = self.zg if L <= step else zc + delta * (step / L)
             cand = self.index.search(target, self.k)
-            cand = cand[cand != current]
+            cand = self.allowed(cand[cand != current])
             if len(cand):
                 best = int(cand[0]) if best is None else best
                 if self.separation is None or self.min_separation <= 0:
@@ -221,6 +231,10 @@ class ShortestPathPlanner(Planner):
         if len(nb) == 0:
             return GOAL
         tot = w + self.dist[nb]
+        if self.banned:
+            ok = ~np.isin(nb, np.fromiter(self.banned, dtype=np.int64))
+            if ok.any():
+                tot = np.where(ok, tot, np.inf)
         j = int(np.argmin(tot))
         if not np.isfinite(tot[j]):
             return GOAL  # the goal is in another component: head straight for it
@@ -237,7 +251,7 @@ class RandomPlanner(Planner):
         self.rng = np.random.default_rng(seed)
 
     def _step(self, node):
-        nb = self.graph.neighbours(node)
+        nb = self.allowed(self.graph.neighbours(node))
         return int(self.rng.choice(nb)) if len(nb) else GOAL
 
 
