@@ -297,9 +297,9 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
     if escape is not None:
         escape.reset()
     while not tr.done:
-        a0 = _t.perf_counter()
         if escape is not None:
             escape.update(obs)
+        a0 = _t.perf_counter()
         cur = localiser.locate(obs, info)
         a1 = _t.perf_counter()
         node = planner.next(cur)
@@ -322,7 +322,8 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
         extra_loc = extra_plan = 0.0
         if recorder is not None:
             recorder.add(obs, info["state"], wp.image, wp.state,
-                         text=f"t={tr.steps} d={info['distance']:.3f}" + (" GOAL" if wp.is_goal else ""))
+                         text=f"t={tr.steps} d={info['distance']:.3f}" + (" GOAL" if wp.is_goal else "")
+                         + (f" banned {len(planner.banned)}" if planner.banned else ""))
         obs, _, terminated, _, info = env.step(action)
         tr.step(info)
         if terminated:

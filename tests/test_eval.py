@@ -182,6 +182,60 @@ def test_min_separation_chains_past_near_duplicates():
     assert all(g.is_neighbour(5, r.next(5)) for _ in range(20))
 
 
+def _trap_walk(escape_on, limit=60):
+    """The closed loop's call order on a grid 'world' whose servo cannot enter trap nodes (a corner the
+    graph's edges cut: the agent pushes into the wall and its image stops changing)."""
+    from eval.closed_loop import StuckEscape
+    g, z = _grid_graph(9)
+    traps = {int(np.ravel_multi_index(rc, (9, 9))) for rc in ((4, 4), (3, 5))}  # on the greedy path and its detour
+    start, goal = int(np.ravel_multi_index((4, 0), (9, 9))), int(np.ravel_multi_index((4, 8), (9, 9)))
+    p = GreedyPlanner(g, z, "plan2vec-greedy")
+    esc = StuckEscape(p, step_change=1.0, window=3, change=0.25) if escape_on else None
+    if esc:
+        esc.reset()
+    p.begin(goal)
+    node = start
+    for t in range(limit):
+        obs = np.zeros((9, 9), np.float32)
+        obs[np.unravel_index(node, (9, 9))] = 255.0  # the agent's image
+        if esc:
+            esc.update(obs)
+        wp = p.next(node)
+        if esc:
+            esc.targeted(wp)
+        if wp == GOAL:
+            return True, t, esc
+        if wp not in traps:
+            node = wp
+    return False, limit, esc
+
+
+def test_stuck_escape_bans_the_waypoints_the_agent_cannot_reach():
+    ok, _, _ = _trap_walk(escape_on=False)
+    assert not ok  # greedy keeps choosing the trap in front of it: pinned until the budget ends
+    ok, steps, esc = _trap_walk(escape_on=True)
+    assert ok and steps < 30, steps  # 8 hops + two detours + two stuck windows of 3
+    assert esc.detections == 2 and esc.planner.banned == {40, 32}  # exactly the two traps
+    # GOAL is never banned; every node banned → the planner falls back to all of them
+    from eval.closed_loop import StuckEscape
+    g, z = _grid_graph(3)
+    p = GreedyPlanner(g, z, "plan2vec-greedy")
+    e = StuckEscape(p, step_change=1.0)
+    img = np.zeros((3, 3), np.float32)
+    for n in (1, GOAL, 3):
+        e.update(img)
+        e.targeted(n)
+    e.update(img)
+    assert p.banned == {1, 3} and e.detections == 1
+    p.banned = set(range(9))
+    p.begin(8)
+    assert p.next(0) in (1, 3)
+    e.reset()
+    assert p.banned == set() and e.detections == 0
+    with pytest.raises(ValueError, match="window"):
+        StuckEscape(p, 1.0, window=0)
+
+
 # ---- closed loop with the oracle ----------------------------------------------------------
 def _run_cli(args, timeout=900):
     r = subprocess.run([sys.executable, str(CLI)] + args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -262,6 +316,7 @@ def test_learned_planners_with_fake_run_and_oracle_servo(open_ds, tmp_path):
     for m in ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae"):
         assert out[m]["success"] >= 0.9, (m, out[m]["success"])
         assert out[m]["records"][0]["graph"] == "local-metric"
+        assert np.mean([r["stuck_detections"] for r in out[m]["records"]]) < 1  # the open room: rarely stuck
     # greedy costs the degree per decision, Dijkstra a whole search
     assert out["plan2vec-greedy"]["plan_ms_per_decision_median"] < out["dijkstra"]["plan_ms_per_decision_median"]
     assert (tmp_path / "pointmass-open" / "dijkstra--oracle--fake.jsonl").exists()

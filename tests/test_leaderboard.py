@@ -162,3 +162,22 @@ def test_run_with_no_jobs_is_an_error(tmp_path):
     cfg = lb.LeaderboardConfig(run=True, main=False, ablations=False, root=tmp_path)
     with pytest.raises(SystemExit, match="no jobs"):
         lb.run_grid(cfg)
+
+
+def test_success_bench_checks_the_targets():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("success_rates", ROOT / "bench" / "success_rates.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["success_rates"] = mod  # its dataclass looks its module up
+    spec.loader.exec_module(mod)
+    row = lambda s: {"success": {"mean": s}}
+    rows = {("pointmass-open", "plan2vec-greedy"): row(0.96), ("pointmass-open", "dijkstra"): row(1.0),
+            ("pointmass-ring", "plan2vec-greedy"): row(0.91), ("pointmass-ring", "vae"): row(0.75),
+            ("pointmass-ring", "dijkstra"): row(0.93)}
+    got = {name: ok for name, _, ok in mod.targets(rows)}
+    assert got["pointmass-open: plan2vec-greedy ≥ 97 %"] is False
+    assert got["pointmass-ring: plan2vec-greedy ≥ 90 %"] is True
+    assert got["pointmass-ring: plan2vec-greedy − vae ≥ 20 points"] is False  # 16 points
+    assert got["pointmass-ring: plan2vec-greedy − dijkstra ≥ −5 points"] is True
+    assert got["pointmass-open: plan2vec-greedy − dijkstra ≥ −5 points"] is True  # −4 points
+    assert got["pointmass-cmaze: plan2vec-greedy ≥ 90 %"] is None  # no rows: not claimed either way
