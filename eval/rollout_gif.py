@@ -1,7 +1,8 @@
 """GIFs of closed-loop rollouts: [current image | waypoint image | goal image] per decision step.
 
 On point-mass tasks the current panel also shows the path so far (white), the planned waypoint's
-recorded position (yellow) and the goal (green ring of the 0.04 success radius). Every panel is
+recorded position (yellow) and the goal (green ring of the 0.04 success radius); the text line under
+the title gives the step, the distance to the goal, and the waypoints the stuck escape has banned. Every panel is
 upscaled `scale`× with nearest-neighbour so the 64 px images stay crisp.
 """
 from __future__ import annotations
@@ -39,11 +40,13 @@ class RolloutRecorder:
                 w = px(wp_state)
                 d.rectangle([w[0] - 3, w[1] - 3, w[0] + 3, w[1] + 3], outline=(255, 230, 0), width=2)
         W, H = cur.width, cur.height
-        canvas = Image.new("RGB", (3 * W + 8, H + 14), (20, 20, 20))
+        top = 26  # two text lines: the title, then this step's text (under the current panel)
+        canvas = Image.new("RGB", (3 * W + 8, H + top), (20, 20, 20))
         for k, im in enumerate((cur, wp, goal)):
-            canvas.paste(im, (k * (W + 4), 14))
+            canvas.paste(im, (k * (W + 4), top))
         d = ImageDraw.Draw(canvas)
-        d.text((2, 1), f"{self.title} {text}".strip(), fill=(230, 230, 230))
+        d.text((2, 1), self.title, fill=(230, 230, 230))
+        d.text((2, 13), text, fill=(230, 230, 230))
         d.text((W + 6, 1), "waypoint", fill=(255, 230, 0))
         d.text((2 * W + 10, 1), "goal", fill=(60, 220, 60))
         self.frames.append(np.asarray(canvas))
