@@ -258,8 +258,13 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
         ax.set_ylabel("success %")
         ax.set_ylim(0, 105)
         ax.set_title(f"{servo} servo (95% bootstrap CI over seeds × episodes)", fontsize=9)
-        ax.legend(fontsize=7, ncol=3, loc="upper right")
-    fig.tight_layout()
+    h, l = axes[0, 0].get_legend_handles_labels()
+    for ax in axes[1:, 0]:  # every method that appears under any servo, once, above the bars
+        for hh, ll in zip(*ax.get_legend_handles_labels()):
+            if ll not in l:
+                h.append(hh); l.append(ll)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.legend(h, l, fontsize=8, ncol=len(l), loc="upper center", frameon=False)
     written.append(_save(fig, out / "success.png"))
     plt.close(fig)
 
