@@ -66,7 +66,11 @@ def main(argv=None) -> int:
     cfg = tyro.cli(SuccessConfig, args=argv)
     if not Path(cfg.results).is_dir():
         raise SystemExit(f"error: {cfg.results}: no results folder (run eval/leaderboard.py --run first)")
-    allrows = [r for r in aggregate(cfg.results, cfg.n_boot) if r["ablation"] == "default" and r["servo"] == cfg.servo]
+    try:
+        rows_all = aggregate(cfg.results, cfg.n_boot)
+    except ValueError as e:  # a corrupt or duplicated result file
+        raise SystemExit(f"error: {e}")
+    allrows = [r for r in rows_all if r["ablation"] == "default" and r["servo"] == cfg.servo]
     if not allrows:
         raise SystemExit(f"error: {cfg.results}: no default-row results with the {cfg.servo} servo")
     rows = {(r["task"], r["method"]): r for r in allrows}

@@ -231,6 +231,11 @@ def image_step_change(ds, n: int = 4000, seed: int = 0) -> float:
     return float(np.median(np.abs(b - a).reshape(len(idx), -1).mean(1)))
 
 
+def check_escape(window: int, change: float) -> None:
+    if window < 1 or change < 0:
+        raise ValueError(f"stuck escape: --stuck-window must be >= 1 and --stuck-change >= 0 (got {window}, {change})")
+
+
 class StuckEscape:
     """Bans the waypoints of a window in which the observation did not change (ClosedLoopConfig.escape).
 
@@ -238,8 +243,7 @@ class StuckEscape:
     windows, `planner.banned` holds the banned nodes (reset per episode)."""
 
     def __init__(self, planner, step_change: float, window: int = 3, change: float = 0.25):
-        if window < 1 or change < 0:
-            raise ValueError(f"stuck escape: window must be >= 1 and change >= 0 (got {window}, {change})")
+        check_escape(window, change)
         self.planner, self.window = planner, int(window)
         self.threshold = float(change) * float(step_change)
         self.reset()
@@ -338,8 +342,11 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
 
 def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfig, models=None,
                  oracle_graph=None, inverse_path: Path | None = None, name: str = "seed0",
-                 out_dir: Path | None = None, meta: dict | None = None) -> tuple[list[dict], dict]:
-    """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir."""
+                 out_dir: Path | None = None, meta: dict | None = None,
+                 step_change: float | None = None) -> tuple[list[dict], dict]:
+    """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
+
+    step_change: the data set's `image_step_change` (computed here when None)."""
     from tqdm import tqdm
 
     from eval.episodes import check_goal_image, goal_image
@@ -355,7 +362,10 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
                            min_separation=cfg.min_separation, max_hops=cfg.max_hops, env=env)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
     servo = make_servo(servo_name, inverse_path, cfg.device)
-    escape = StuckEscape(planner, image_step_change(ds), cfg.stuck_window, cfg.stuck_change) if cfg.escape else None
+    escape = None
+    if cfg.escape:
+        step_change = image_step_change(ds) if step_change is None else step_change
+        escape = StuckEscape(planner, step_change, cfg.stuck_window, cfg.stuck_change)
     out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
     stem = f"{method}--{servo_name}--{name}"
     base = {"task": es.task, "method": method, "servo": servo_name, "name": name, "seed": cfg.seed,
@@ -406,7 +416,7 @@ def _complete(path: Path, es, n: int, key: str, inverse_sha: str | None = None) 
         return None
     try:
         recs = read_jsonl(path)
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError):  # unreadable or corrupt: evaluated again, written anew
         return None
     if len(recs) != n or any(r.get("episodes_fingerprint") != es.fingerprint() for r in recs):
         return None
@@ -448,6 +458,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     from eval.models import load_run
     from eval.oracle_graph import ground_truth_graph
 
+    check_escape(cfg.stuck_window, cfg.stuck_change)
     torch.set_num_threads(cfg.eval_threads)
     single_query_threads()
     ds = open_dataset(data)
@@ -469,7 +480,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             "variant": getattr(models, "variant", {}) if models is not None else {},
             "inverse_model": str(inverse_path) if inverse_path else None,
             "inverse_model_sha": file_sha(inverse_path) if inverse_path else None}
-    summaries = []
+    summaries, step_change = [], None
     for method, servo in jobs(cfg):
         stem = f"{method}--{servo}--{name}"
         out_dir = Path(cfg.results) / cfg.task
@@ -479,8 +490,10 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
             summaries.append({**recs[0], **summarise(recs), "records": recs})
             continue
+        if cfg.escape and step_change is None:
+            step_change = image_step_change(ds)  # once for every job of this data set
         recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph, inverse_path,
-                                     name, out_dir, meta)
+                                     name, out_dir, meta, step_change)
         summaries.append({**summary, "records": recs})
     env.close()
     return summaries
@@ -509,6 +522,7 @@ def main(argv=None) -> list[dict]:
     import tyro
 
     cfg = tyro.cli(ClosedLoopConfig, args=argv)
+    check_escape(cfg.stuck_window, cfg.stuck_change)  # before collecting or training anything
     t0 = time.time()
     import torch
     torch.set_num_threads(cfg.threads)

@@ -51,12 +51,16 @@ def write_jsonl(path, records: Iterable[dict]) -> Path:
 
 
 def read_jsonl(path) -> list[dict]:
+    """The records of a JSONL file; a line that is not JSON raises ValueError naming the file and line."""
     out = []
     with open(path) as f:
-        for line in f:
+        for k, line in enumerate(f, 1):
             line = line.strip()
             if line:
-                out.append(json.loads(line))
+                try:
+                    out.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{path}: line {k} is not JSON ({e.msg}); the file is corrupt") from e
     return out
 
 

@@ -503,4 +503,7 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as e:  # a corrupt or duplicated result file: one line that names it
+        raise SystemExit(f"error: {e}")

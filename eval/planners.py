@@ -88,12 +88,18 @@ class Planner:
     def begin(self, goal_node: int, goal_feature: np.ndarray | None = None) -> None:
         self.goal_node = int(goal_node)
 
+    def allowed_mask(self, nodes: np.ndarray) -> np.ndarray | None:
+        """True where a node is not banned; None when nothing is to be dropped (no bans, or every node
+        banned: then all of them stay allowed)."""
+        if not self.banned or len(nodes) == 0:
+            return None
+        keep = ~np.isin(nodes, np.fromiter(self.banned, dtype=np.int64))
+        return keep if keep.any() and not keep.all() else None
+
     def allowed(self, nodes: np.ndarray) -> np.ndarray:
         """nodes without the banned ones (all of them when every one is banned)."""
-        if not self.banned or len(nodes) == 0:
-            return nodes
-        keep = ~np.isin(nodes, np.fromiter(self.banned, dtype=np.int64))
-        return nodes[keep] if keep.any() else nodes
+        keep = self.allowed_mask(nodes)
+        return nodes if keep is None else nodes[keep]
 
     def near_goal(self, node: int) -> bool:
         return node == self.goal_node or self.graph.is_neighbour(node, self.goal_node)
@@ -231,10 +237,9 @@ class ShortestPathPlanner(Planner):
         if len(nb) == 0:
             return GOAL
         tot = w + self.dist[nb]
-        if self.banned:
-            ok = ~np.isin(nb, np.fromiter(self.banned, dtype=np.int64))
-            if ok.any():
-                tot = np.where(ok, tot, np.inf)
+        keep = self.allowed_mask(nb)
+        if keep is not None:
+            tot = np.where(keep, tot, np.inf)
         j = int(np.argmin(tot))
         if not np.isfinite(tot[j]):
             return GOAL  # the goal is in another component: head straight for it

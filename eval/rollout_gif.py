@@ -2,8 +2,8 @@
 
 On point-mass tasks the current panel also shows the path so far (white), the planned waypoint's
 recorded position (yellow) and the goal (green ring of the 0.04 success radius); the text line under
-the title gives the step, the distance to the goal, and the waypoints the stuck escape has banned. Every panel is
-upscaled `scale`× with nearest-neighbour so the 64 px images stay crisp.
+the title gives the step, the distance to the goal, and the waypoints the stuck escape has banned.
+Every panel is upscaled `scale`× with nearest-neighbour so the 64 px images stay crisp.
 """
 from __future__ import annotations
 

@@ -181,3 +181,14 @@ def test_success_bench_checks_the_targets():
     assert got["pointmass-ring: plan2vec-greedy − dijkstra ≥ −5 points"] is True
     assert got["pointmass-open: plan2vec-greedy − dijkstra ≥ −5 points"] is True  # −4 points
     assert got["pointmass-cmaze: plan2vec-greedy ≥ 90 %"] is None  # no rows: not claimed either way
+
+
+def test_a_corrupt_result_file_is_named(tmp_path):
+    d = tmp_path / "pointmass-open"
+    d.mkdir()
+    write_jsonl(d / "random--learned--seed0.jsonl", _records("pointmass-open", "random", "learned", "seed0", 0,
+                                                             [1, 0], np.random.default_rng(0)))
+    with open(d / "random--learned--seed0.jsonl", "a") as f:
+        f.write('{"trunc\n')  # a write cut short
+    with pytest.raises(ValueError, match=r"random--learned--seed0.jsonl: line 3 is not JSON"):
+        load_results(tmp_path)
