@@ -28,12 +28,13 @@ def coverage_png(ds, path: Path) -> None:
 
     env = sim.make(ds.task, image_size=ds.meta["image_size"])
     fig, ax = plt.subplots(figsize=(4.5, 4.5))
-    if ds.task.startswith("pointmass"):
-        xy = ds.states[:, :2]
-        ax.hist2d(xy[:, 0], xy[:, 1], bins=58, range=[[-0.3, 0.3], [-0.3, 0.3]], cmap="viridis", cmin=1)
+    if sim.traits(ds.task).position_dims and hasattr(env, "walls"):
+        xy = ds.states[:, :sim.traits(ds.task).position_dims]
+        h = float(getattr(env, "arena_half", 0.3))  # half the arena's side (m)
+        ax.hist2d(xy[:, 0], xy[:, 1], bins=58, range=[[-h, h], [-h, h]], cmap="viridis", cmin=1)
         for w in env.walls:
             ax.add_patch(Rectangle((w.cx - w.hx, w.cy - w.hy), 2 * w.hx, 2 * w.hy, color="crimson"))
-        ax.set_xlim(-0.3, 0.3); ax.set_ylim(-0.3, 0.3)
+        ax.set_xlim(-h, h); ax.set_ylim(-h, h)
         ax.set_title(f"{ds.task}: visits of {len(ds)} frames")
     else:  # rope: every keypoint of every frame
         k = ds.states.reshape(len(ds), -1, 2).reshape(-1, 2)

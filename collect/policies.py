@@ -47,9 +47,15 @@ class CollectionSettings:
     shard_frames: int  # frames per shard: small enough that progress and resume are fine-grained
 
 
+# policy name (a task trait, sim.traits(task).collect_policy) -> (env, rng) -> policy
+POLICIES: dict[str, Callable] = {"sticky-uniform": PointMassRandomPolicy, "rope-pick-place": _rope_policy}
+
+
 def settings_for(task_id: str) -> CollectionSettings:
-    if task_id.startswith("pointmass-"):
-        return CollectionSettings(PointMassRandomPolicy, shard_frames=1000)
-    if task_id.startswith("rope"):
-        return CollectionSettings(_rope_policy, shard_frames=100)
-    raise ValueError(f"no collection policy for task {task_id!r}: add one in collect/policies.py")
+    """The task's collection policy and shard size, as its traits name them."""
+    import sim
+    t = sim.traits(task_id)
+    if t.collect_policy not in POLICIES:
+        raise ValueError(f"task {task_id!r}: its traits name collection policy {t.collect_policy!r}; known: "
+                         f"{', '.join(POLICIES)} (add one in collect/policies.py)")
+    return CollectionSettings(POLICIES[t.collect_policy], shard_frames=int(t.shard_frames))

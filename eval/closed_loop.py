@@ -27,10 +27,9 @@ if __package__ in (None, ""):  # run as a script: import the repo's packages, no
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
     sys.path.insert(0, _root)
 
+import hashlib
 import json
 import os
-import shlex
-import subprocess
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Literal
@@ -39,52 +38,65 @@ import numpy as np
 
 from eval.common import ROOT, atomic_write_json, code_version, read_jsonl, single_query_threads, write_jsonl
 from eval.inverse_model import InverseModelConfig
-from eval.planners import GOAL, PLANNERS, goal_feature, make_planner
-from eval.scoring import EpisodeTracker, bootstrap_ci, summarise
+from eval.methods import DEFAULT_METHODS, Method, MethodError, parse_method
+from eval.planners import GOAL, make_planner
+from eval.scoring import SCORING_VERSION, EpisodeTracker, bootstrap_ci, spl_optimal, summarise
 from eval.servos import SERVOS, Waypoint, make_servo
-
-LEARNED_METHODS = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae")
 
 
 @dataclass
 class ClosedLoopConfig:
-    """Closed-loop evaluation of planners × servos on a task's fixed evaluation episodes.
-    With no arguments: the main job (pointmass-open; collects and trains what is missing)."""
+    """Closed-loop evaluation of methods (representation/planner, or a reference planner) × servos on a
+    task's fixed evaluation episodes. With no arguments: the main job (pointmass-open; collects and
+    trains what is missing)."""
 
     task: str = "pointmass-open"
     """task id"""
     data: Path | None = None
-    """data-set folder (default: data/<task>-n<frames>-s<data-seed>, collected when missing)"""
+    """data-set folder (default: data/<task>-n<frames>-s<data-seed>, collected when missing); a --data that
+    holds no data set is an error unless --collect-missing"""
+    collect_missing: bool = False
+    """collect into --data when it holds no complete data set (the default data folder always is)"""
     frames: int = 20000
     """frames of the default data set"""
-    data_seed: int = 0
-    """collection seed of the default data set"""
+    data_seed: int | None = None
+    """collection seed of the default data set (default: --seed, so each training seed has its own data)"""
     run: Path | None = None
-    """plan2vec run folder (default: runs/<task>/main-n<frames>-s<seed>, trained when missing)"""
+    """graph run folder (default: runs/<task>/main-n<frames>-s<seed>, trained when missing): the local
+    metric and the graph every method plans on, and plan2vec's φ"""
     seed: int = 0
-    """training seed of the run (plan2vec.train --seed); also seeds the random planner"""
+    """training seed: the graph run (local metric, graph, planning game), every representation, the inverse
+    model and the random planner"""
     name: str | None = None
-    """run name in result file names (default: seed<seed>, plus the run's ablation tag when not default)"""
-    methods: tuple[str, ...] = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random")
-    """planners to evaluate"""
+    """label of this evaluation in result records (default: seed<seed>); result files are named by a
+    hash of the record's identity, never by this"""
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    """methods: '<representation>/<planner>' (planners greedy, interp) or a reference planner (dijkstra,
+    oracle, random); representations: plan2vec, local-metric, vae, … or one given by --representation"""
+    representation: tuple[str, ...] = ()
+    """outside representations, 'path/to/file.py:Name' or 'package.module:Name'; each adds
+    <name>/greedy and <name>/interp to --methods unless --methods names it already"""
+    rep_args: tuple[str, ...] = ()
+    """config of a representation, 'NAME=ARGS' (e.g. 'vae=--steps 500 --latent-dim 4'), parsed by tyro
+    on the method's Config dataclass"""
     servos: tuple[Literal["learned", "oracle"], ...] = ("learned",)
     """servos to evaluate every method with"""
     references: tuple[str, ...] = ("oracle--oracle",)
     """extra method--servo pairs (the oracle/oracle reference checks scoring and episodes)"""
     episodes: int | None = None
     """evaluate only the first n episodes of the fixed set (default: all)"""
+    episode_set: Literal["test", "dev"] = "test"
+    """which fixed episode set: 'test' (reported) or 'dev' (for choosing settings)"""
     results: Path = Path("results")
-    """results root: results/<task>/<method>--<servo>--<name>.jsonl"""
+    """results root: results/<task>/<method>--<servo>--<identity hash>.jsonl"""
     gifs: int = 3
     """GIFs of the first this many episodes per method and servo (0: none)"""
     gif_scale: int = 3
     """GIF upscaling factor"""
     prepare: bool = True
-    """collect / train whatever is missing (data set, run, VAE, inverse model)"""
+    """collect / train whatever is missing (data set, graph run, representations, inverse model)"""
     train_args: str = ""
-    """extra arguments for `python -m plan2vec.train`, one string (e.g. "--vi.updates 1000 --reward gt")"""
-    vae_args: str = ""
-    """extra arguments for `python -m plan2vec.vae`, one string (e.g. "--steps 500")"""
+    """graph-run settings, parsed onto plan2vec.train's TrainConfig (e.g. "--vi.updates 1000 --reward gt")"""
     inverse_model: Path | None = None
     """inverse model of the learned servo (default: RUN/inverse_model.pt, trained when missing)"""
     inverse: InverseModelConfig = field(default_factory=InverseModelConfig)
@@ -106,7 +118,7 @@ class ClosedLoopConfig:
     stuck_change: float = 0.25
     """stuck: mean |Δ pixel| over the window below this fraction of the data set's median one-step change"""
     interp_step: float = 1.0
-    """plan2vec-interp: waypoint spacing along the latent line, in median latent edge lengths"""
+    """interp planner: waypoint spacing along the latent line, in median latent edge lengths"""
     dijkstra_weight: Literal["hops", "metric"] = "metric"
     """dijkstra edge cost: the local metric f of the edge (the graph's edge values), or 1 per hop"""
     localise_k: int = 16
@@ -116,7 +128,7 @@ class ClosedLoopConfig:
     device: str = "auto"
     """'auto', 'cpu' or 'cuda'"""
     threads: int = 2
-    """torch CPU threads for training what is missing"""
+    """torch CPU threads for training what is missing (recorded: numerics depend on it)"""
     eval_threads: int = 1
     """torch CPU threads while evaluating (one image per call: more threads only spin)"""
     progress: bool = True
@@ -124,81 +136,168 @@ class ClosedLoopConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# paths and preparation
+# methods, paths and preparation
+def data_seed(cfg: ClosedLoopConfig) -> int:
+    return cfg.seed if cfg.data_seed is None else cfg.data_seed
+
+
 def default_data(cfg: ClosedLoopConfig) -> Path:
-    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{cfg.task}-n{cfg.frames}-s{cfg.data_seed}"
+    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{cfg.task}-n{cfg.frames}-s{data_seed(cfg)}"
 
 
 def default_run(cfg: ClosedLoopConfig) -> Path:
     return Path(cfg.run) if cfg.run else ROOT / "runs" / cfg.task / f"main-n{cfg.frames}-s{cfg.seed}"
 
 
-def jobs(cfg: ClosedLoopConfig) -> list[tuple[str, str]]:
-    out = [(m, s) for m in cfg.methods for s in cfg.servos]
+def outside_names(cfg: ClosedLoopConfig) -> list[str]:
+    from eval.representations import add_outside
+    return [add_outside(ref) for ref in cfg.representation]
+
+
+def jobs(cfg: ClosedLoopConfig) -> list[tuple[Method, str]]:
+    """(method, servo) pairs of cfg; MethodError / SystemExit for names that do not parse."""
+    names = list(cfg.methods)
+    for rep in outside_names(cfg):
+        if not any(n.startswith(rep + "/") for n in names):
+            names += [f"{rep}/greedy", f"{rep}/interp"]
+    methods = [parse_method(n) for n in names]
+    out = [(m, s) for m in methods for s in cfg.servos]
     for r in cfg.references:
         m, _, s = r.partition("--")
-        if m not in PLANNERS or s not in SERVOS:
-            raise SystemExit(f"error: reference {r!r} is not <method>--<servo> with method in {PLANNERS} "
-                             f"and servo in {SERVOS}")
-        if (m, s) not in out:
-            out.append((m, s))
-    for m, s in out:
-        if m not in PLANNERS:
-            raise SystemExit(f"error: unknown method {m!r}; known: {', '.join(PLANNERS)}")
+        if s not in SERVOS:
+            raise MethodError(f"reference {r!r} is not <method>--<servo> with servo in {', '.join(SERVOS)}")
+        pm = parse_method(m)
+        if (pm, s) not in out:
+            out.append((pm, s))
+    for s in cfg.servos:
+        if s not in SERVOS:
+            raise MethodError(f"unknown servo {s!r}; known: {', '.join(SERVOS)}")
+    seen = set()
+    return [j for j in out if not (j in seen or seen.add(j))]
+
+
+def representations_of(cfg: ClosedLoopConfig) -> list[str]:
+    """Representation names the jobs need, in order."""
+    out = []
+    for m, _ in jobs(cfg):
+        if m.representation and m.representation not in out:
+            out.append(m.representation)
+    return out
+
+
+def rep_configs(cfg: ClosedLoopConfig) -> dict:
+    """name → Config object of every representation of the jobs (defaults unless --rep-args)."""
+    from eval.representations import config_of, spec_for
+    given = {}
+    for item in cfg.rep_args:
+        name, sep, args = item.partition("=")
+        if not sep:
+            raise MethodError(f"--rep-args {item!r}: expected NAME=ARGS")
+        given[name.strip()] = args
+    names = representations_of(cfg)
+    for name in given:
+        if name not in names:
+            raise MethodError(f"--rep-args names {name!r}, which no method uses (methods use: {', '.join(names)})")
+    out = {}
+    for name in names:
+        spec = spec_for(name)
+        if spec.graph_run:
+            if name in given:
+                raise MethodError(f"--rep-args {name}: {name} is trained with the graph run; use --train-args")
+            continue
+        out[name] = config_of(name, given.get(name, ""))
     return out
 
 
 def needs_run(cfg: ClosedLoopConfig) -> bool:
-    return any(m in LEARNED_METHODS for m, _ in jobs(cfg))
+    return any(m.uses_run_graph for m, _ in jobs(cfg))
 
 
 def needs_inverse(cfg: ClosedLoopConfig) -> bool:
     return any(s == "learned" for _, s in jobs(cfg))
 
 
-def _sh(cmd: list[str], what: str) -> None:
-    print(f"[main job] {what}: {' '.join(cmd)}", flush=True)
-    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"))
-    r = subprocess.run(cmd, cwd=ROOT, env=env)
-    if r.returncode != 0:
-        raise SystemExit(f"error: {what} failed (exit {r.returncode}): {' '.join(cmd)}")
+def check_inputs(cfg: ClosedLoopConfig) -> None:
+    """Bad names and paths are errors before anything is collected, trained or written."""
+    check_escape(cfg.stuck_window, cfg.stuck_change)
+    import sim
+    sim.task_info(cfg.task)
+    rep_configs(cfg)  # resolves every representation and its config
+    data, run = default_data(cfg).resolve(), default_run(cfg).resolve()
+    if run == data or data in run.parents:
+        raise SystemExit(f"error: --run {run} is inside --data {data}: a data set and a run must be separate folders")
+    if cfg.data is not None and not _complete_data(data) and not cfg.collect_missing:
+        what = "does not exist" if not data.exists() else "holds no complete data set (no meta.json marked complete)"
+        raise SystemExit(f"error: --data {data} {what}; collect one (python collect/pointmass.py --task {cfg.task} "
+                         f"--out {data}) or pass --collect-missing to collect there")
+
+
+def _complete_data(data: Path) -> bool:
+    meta = Path(data) / "meta.json"
+    try:
+        return meta.exists() and bool(json.loads(meta.read_text()).get("complete"))
+    except ValueError:
+        return False
+
+
+def train_config(cfg: ClosedLoopConfig, data: Path, run: Path):
+    """plan2vec.train's TrainConfig of the graph run: --train-args parsed onto it (tyro), then the paths,
+    the seed (the local metric's too) and the threads of this closed loop."""
+    import shlex
+
+    import tyro
+
+    from plan2vec.train import TrainConfig
+    args = shlex.split(cfg.train_args)
+    try:
+        tc = tyro.cli(TrainConfig, args=["--data", str(data), "--out", str(run)] + args)
+    except SystemExit as e:
+        raise SystemExit(f"error: --train-args {cfg.train_args!r} do not parse onto plan2vec.train's config") from e
+    tc.seed = cfg.seed
+    tc.local_metric.seed = cfg.seed if "--local-metric.seed" not in args else tc.local_metric.seed
+    tc.device, tc.threads, tc.progress = cfg.device, cfg.threads, cfg.progress
+    tc.resume = (Path(run) / "checkpoint.pt").exists()
+    return tc
 
 
 def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict]:
     """Make whatever is missing; returns (data, run or None, inverse model or None, seconds per stage)."""
+    check_inputs(cfg)
     seconds = {}
     data = default_data(cfg)
-    if not (data / "meta.json").exists() or not json.loads((data / "meta.json").read_text()).get("complete"):
+    if not _complete_data(data):
         if not cfg.prepare:
             raise SystemExit(f"error: {data}: no complete data set (collect one, or drop --no-prepare)")
         from collect.core import CollectConfig, collect
         t = time.time()
-        print(f"[main job] collecting {cfg.frames} frames of {cfg.task} into {data}", flush=True)
-        collect(CollectConfig(task=cfg.task, n=cfg.frames, out=data, seed=cfg.data_seed, workers=2),
+        print(f"[main job] collecting {cfg.frames} frames of {cfg.task} into {data} (seed {data_seed(cfg)})", flush=True)
+        collect(CollectConfig(task=cfg.task, n=cfg.frames, out=data, seed=data_seed(cfg), workers=min(2, os.cpu_count() or 1)),
                 out=data, progress=cfg.progress)
         seconds["collect"] = round(time.time() - t, 1)
     run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None
-    if needs_run(cfg):
-        if not (run / "node_latents.npy").exists():
-            if not cfg.prepare:
-                raise SystemExit(f"error: {run}: no trained run (train it, or drop --no-prepare)")
-            t = time.time()
-            cmd = [sys.executable, "-m", "plan2vec.train", "--data", str(data), "--out", str(run),
-                   "--seed", str(cfg.seed), "--device", cfg.device, "--threads", str(cfg.threads)]
-            if (run / "checkpoint.pt").exists():
-                cmd.append("--resume")
-            if not cfg.progress:
-                cmd.append("--no-progress")
-            _sh(cmd + shlex.split(cfg.train_args), "training plan2vec")
-            seconds["train"] = round(time.time() - t, 1)
-        if "vae" in [m for m, _ in jobs(cfg)] and not (run / "vae.pt").exists():
-            if not cfg.prepare:
-                raise SystemExit(f"error: {run / 'vae.pt'}: missing (python -m plan2vec.vae --data DIR --out RUN)")
-            t = time.time()
-            _sh([sys.executable, "-m", "plan2vec.vae", "--data", str(data), "--out", str(run),
-                 "--seed", str(cfg.seed)] + (["--no-progress"] if not cfg.progress else [])
-                + shlex.split(cfg.vae_args), "training the VAE")
-            seconds["vae"] = round(time.time() - t, 1)
+    if needs_run(cfg) and not (run / "node_latents.npy").exists():
+        if not cfg.prepare:
+            raise SystemExit(f"error: {run}: no trained run (train it, or drop --no-prepare)")
+        from plan2vec.train import train
+        t = time.time()
+        print(f"[main job] training the graph run (local metric, graph, plan2vec) into {run}", flush=True)
+        train(train_config(cfg, data, run))
+        seconds["train"] = round(time.time() - t, 1)
+    reps = rep_configs(cfg)
+    if reps:
+        from collect.dataset import open_dataset
+        from eval.representations import ensure_trained
+        ds = open_dataset(data)
+        import torch
+        torch.set_num_threads(cfg.threads)
+        for name, rc in reps.items():
+            if hasattr(rc, "threads"):
+                rc.threads = cfg.threads
+            if hasattr(rc, "device"):
+                rc.device = cfg.device
+            _, secs = ensure_trained(name, ds, run, rc, cfg.seed, cfg.prepare)
+            if secs is not None:
+                seconds[f"rep:{name}"] = secs
     inv = None
     if needs_inverse(cfg):
         inv = Path(cfg.inverse_model) if cfg.inverse_model else run / "inverse_model.pt"
@@ -271,11 +370,12 @@ class StuckEscape:
 
 # ---------------------------------------------------------------------------------------------
 # one method × servo over the episodes
-def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature_models=None, recorder=None,
+def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, representation=None, recorder=None,
                     goal_img=None, escape: StuckEscape | None = None) -> dict:
     """One closed-loop episode; returns its record (scores, times, waypoint count, stuck detections).
 
-    models: RunModels whose observation kind turns images into network inputs (None for the oracle)."""
+    models: RunModels whose observation kind turns images into network inputs (None for the oracle);
+    representation: the LoadedRepresentation whose latent of the goal image the planner compares with."""
     import time as _t
 
     from eval.episodes import goal_image
@@ -283,15 +383,16 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
     goal_state = np.asarray(ep.goal_state, dtype=np.float64)
     obs, info = env.reset(options={"start": ep.start, "goal_state": ep.goal_state})
     tr = EpisodeTracker(task=env.task_id, optimal=ep.optimal, budget=ep.budget, start_state=info["state"],
-                        start_distance=info["distance"])
+                        start_distance=info["distance"], path_increment=env_path_increment(env),
+                        spl_optimal=spl_optimal(env.task_id, ep.optimal, env.success_threshold))
     tr.start(info)
     # the goal: localised once, its planner feature computed once (both timed into the first decision)
     t0 = _t.perf_counter()
     goal_node = localiser.locate_goal(goal_img, goal_state)
     t1 = _t.perf_counter()
     gx = None
-    if feature_models is not None:
-        gx = goal_feature(planner.name, feature_models, feature_models.observe(goal_img, {"state": goal_state}))
+    if representation is not None:
+        gx = representation.encode(models.observe(goal_img, {"state": goal_state}))[0]
     planner.begin(goal_node, gx)
     t2 = _t.perf_counter()
     extra_loc, extra_plan = t1 - t0, t2 - t1
@@ -336,17 +437,85 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, feature
         recorder.add(obs, info["state"], None, None, text=f"t={tr.steps} {'success' if tr.success else 'failure'}")
     rec = tr.record()
     rec.update({"goal_node": int(goal_node), "goal_waypoints": n_goal_wp, "waypoint_changes": changes,
-                "stuck_detections": escape.detections if escape is not None else 0})
+                "stuck_detections": escape.detections if escape is not None else 0,
+                "searches": int(getattr(planner, "searches", 0))})
     return rec
 
 
-def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfig, models=None,
-                 oracle_graph=None, inverse_path: Path | None = None, name: str = "seed0",
-                 out_dir: Path | None = None, meta: dict | None = None,
-                 step_change: float | None = None) -> tuple[list[dict], dict]:
+def env_path_increment(env):
+    """SPL path length of one decision step, as the task's traits define it."""
+    from eval.scoring import path_increment_for
+    return path_increment_for(env.task_id)
+
+
+# ---------------------------------------------------------------------------------------------
+# result identity: what a result is, as a record (files are named by its hash)
+AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "localise_k", "escape", "stuck_window", "stuck_change")
+PLANNER_FIELDS = {"interp": ("interp_step",), "dijkstra": ("dijkstra_weight",)}
+
+
+def protocol(cfg: ClosedLoopConfig, env, es) -> dict:
+    """Everything besides the method that changes a score: success threshold, step budgets (the episode
+    set), scoring version, path cost, stuck-escape and waypoint settings, localisation."""
+    import sim
+    return {"task": cfg.task, "success_threshold": float(env.success_threshold), "scoring": SCORING_VERSION,
+            "path_cost": sim.traits(cfg.task).path_cost, "episodes_fingerprint": es.fingerprint(),
+            "budgets": sorted({int(e.budget) for e in es.episodes}),
+            **{k: getattr(cfg, k) for k in AGENT_FIELDS}}
+
+
+def short_hash(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def agent_key(cfg: ClosedLoopConfig) -> str:
+    """Short hash of the agent settings (kept in records for the tables; the protocol hash covers them)."""
+    return short_hash({k: getattr(cfg, k) for k in AGENT_FIELDS})[:12]
+
+
+def file_sha(path: Path) -> str:
+    """Short content hash of a file (names the inverse model a learned-servo result was made with)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+
+
+def identity(cfg: ClosedLoopConfig, method: Method, servo: str, env, es, models, representation,
+             inverse_sha: str | None, data_fp: str | None) -> dict:
+    """The identity of one result: task, method (representation + config hash + run files hash, planner +
+    settings), servo (+ model hash), the graph, the data set, the episode set, the protocol hash and the
+    seed. `result_key` (its hash) names the file; code commits are recorded beside it, not hashed (a
+    commit that changes only docs must not re-run a grid; a change of protocol changes the hash)."""
+    from eval.representations import identity_for_record
+    proto = protocol(cfg, env, es)
+    uses_gt = method.planner == "oracle" or models is None
+    return {
+        "task": cfg.task, "method": method.name,
+        "representation": identity_for_record(representation) if representation is not None else None,
+        "planner": {"name": method.planner, "settings": {k: getattr(cfg, k) for k in PLANNER_FIELDS.get(method.planner, ())}},
+        "servo": {"name": servo, "model_sha": inverse_sha if servo == "learned" else None},
+        "graph": {"kind": "ground-truth" if uses_gt else "local-metric",
+                  "files_hash": None if uses_gt else getattr(models, "graph_hash", None)},
+        "data_fingerprint": data_fp, "episodes": {"set": es_kind(es), "version": es.version,
+                                                  "fingerprint": es.fingerprint()},
+        "protocol_hash": short_hash(proto), "seed": cfg.seed,
+    }
+
+
+def es_kind(es) -> str:
+    return getattr(es, "kind", "test")
+
+
+def result_stem(ident: dict) -> str:
+    slug = ident["method"].replace("/", "-")
+    return f"{slug}--{ident['servo']['name']}--{short_hash(ident)}"
+
+
+def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopConfig, models=None,
+                 oracle_graph=None, inverse_path: Path | None = None, out_dir: Path | None = None,
+                 base: dict | None = None, step_change: float | None = None) -> tuple[list[dict], dict]:
     """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
 
-    step_change: the data set's `image_step_change` (computed here when None)."""
+    base: the identity and provenance fields every record carries; step_change: the data set's
+    `image_step_change` (computed here when None)."""
     from tqdm import tqdm
 
     from eval.episodes import check_goal_image, goal_image
@@ -355,11 +524,12 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
     from eval.rollout_gif import RolloutRecorder
 
     episodes = es.episodes[: cfg.episodes] if cfg.episodes else es.episodes
-    uses_gt = method == "oracle" or models is None
-    planner = make_planner(method, models=None if method == "oracle" else models, oracle_graph=oracle_graph,
-                           lookahead=cfg.lookahead, interp_step=cfg.interp_step,
-                           dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed,
-                           min_separation=cfg.min_separation, max_hops=cfg.max_hops, env=env)
+    uses_gt = method.planner == "oracle" or models is None
+    representation = models.reps[method.representation] if method.representation else None
+    planner = make_planner(method.planner, models=None if method.planner == "oracle" else models,
+                           oracle_graph=oracle_graph, lookahead=cfg.lookahead, interp_step=cfg.interp_step,
+                           dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed, min_separation=cfg.min_separation,
+                           max_hops=cfg.max_hops, env=env, representation=representation, label=method.name)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
     servo = make_servo(servo_name, inverse_path, cfg.device)
     escape = None
@@ -367,21 +537,17 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
         step_change = image_step_change(ds) if step_change is None else step_change
         escape = StuckEscape(planner, step_change, cfg.stuck_window, cfg.stuck_change)
     out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
-    stem = f"{method}--{servo_name}--{name}"
-    base = {"task": es.task, "method": method, "servo": servo_name, "name": name, "seed": cfg.seed,
-            "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(),
-            "graph": "ground-truth" if uses_gt else "local-metric", "n_nodes": int(planner.graph.n_nodes),
-            "code_version": code_version(), "agent_key": agent_key(cfg),
-            "agent": {k: getattr(cfg, k) for k in AGENT_FIELDS}, **(meta or {})}
+    base = dict(base or {})
+    stem = result_stem(base["identity"]) if "identity" in base else f"{method.name.replace('/', '-')}--{servo_name}"
+    base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
     records = []
-    bar = tqdm(episodes, desc=f"{es.task} {method}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True)
     for k, ep in enumerate(bar):
         gimg = goal_image(env, ep)
         match = check_goal_image(ep, gimg, es.task)
-        rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method}/{servo_name} ep{ep.id}") \
+        rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method.name}/{servo_name} ep{ep.id}") \
             if k < cfg.gifs else None
-        r = rollout_episode(env, ds, ep, planner, localiser, servo, models=models,
-                            feature_models=models if method in ("plan2vec-greedy", "plan2vec-interp", "vae") else None,
+        r = rollout_episode(env, ds, ep, planner, localiser, servo, models=models, representation=representation,
                             recorder=rec_gif, goal_img=gimg, escape=escape)
         if rec_gif is not None:
             rec_gif.save(out_dir / "gifs" / f"{stem}--ep{ep.id}.gif")
@@ -393,46 +559,26 @@ def evaluate_job(env, ds, es, method: str, servo_name: str, cfg: ClosedLoopConfi
     return records, summary
 
 
-AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "interp_step", "dijkstra_weight", "localise_k",
-                "escape", "stuck_window", "stuck_change")
-
-
-def agent_key(cfg: ClosedLoopConfig) -> str:
-    """Short hash of the settings that change what the agent does (a reused result must match them)."""
-    import hashlib
-    return hashlib.sha256(json.dumps({k: getattr(cfg, k) for k in AGENT_FIELDS}, sort_keys=True).encode()).hexdigest()[:12]
-
-
-def file_sha(path: Path) -> str:
-    """Short content hash of a file (names the inverse model a learned-servo result was made with)."""
-    import hashlib
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
-
-
-def _complete(path: Path, es, n: int, key: str, inverse_sha: str | None = None) -> list[dict] | None:
-    """The records of an existing result file when it covers the same episode set with the same agent
-    settings (and, for the learned servo, the same inverse model file), else None."""
+def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
+    """The records of an existing result file when they are whole and carry the same result key."""
     if not path.exists():
         return None
     try:
         recs = read_jsonl(path)
     except (OSError, ValueError):  # unreadable or corrupt: evaluated again, written anew
         return None
-    if len(recs) != n or any(r.get("episodes_fingerprint") != es.fingerprint() for r in recs):
+    if len(recs) != n or any(r.get("result_key") != key for r in recs):
         return None
-    if any(r.get("agent_key") != key for r in recs):  # other (or unrecorded) agent settings
+    if any(r.get("episodes_fingerprint") != es.fingerprint() for r in recs):
         return None
-    if inverse_sha is not None and any(r.get("inverse_model_sha") != inverse_sha for r in recs):
-        return None  # made with another (or an unrecorded) inverse model
     return recs
 
 
-def run_name(cfg: ClosedLoopConfig, models=None) -> str:
-    if cfg.name:
-        return cfg.name
-    tag = ""
-    v = getattr(models, "variant", None) or {}
+def variant_label(models, representation) -> str:
+    """The row's ablation label: graph-run settings that differ from the defaults (reward, value iteration,
+    latent dim, observations), then the representation's non-default config fields."""
     parts = []
+    v = getattr(models, "variant", None) or {}
     if v.get("reward") not in (None, "binary"):
         parts.append(f"r{v['reward']}")
     if v.get("value_iteration") not in (None, "hard"):
@@ -441,9 +587,9 @@ def run_name(cfg: ClosedLoopConfig, models=None) -> str:
         parts.append(f"d{v['latent_dim']}")
     if v.get("obs") not in (None, "image"):
         parts.append(f"obs{v['obs']}")
-    if parts:
-        tag = "-" + "-".join(parts)
-    return f"seed{cfg.seed}{tag}"
+    if representation is not None:
+        parts += [f"{k}={v}" for k, v in sorted((representation.identity.get("config_diff") or {}).items())]
+    return "-".join(parts) or "default"
 
 
 def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
@@ -457,6 +603,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     from eval import episodes as E
     from eval.models import load_run
     from eval.oracle_graph import ground_truth_graph
+    from eval.representations import _data_fingerprint
 
     check_escape(cfg.stuck_window, cfg.stuck_change)
     torch.set_num_threads(cfg.eval_threads)
@@ -464,36 +611,63 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     ds = open_dataset(data)
     if ds.task != cfg.task:
         raise SystemExit(f"error: {data} holds {ds.task!r}, not {cfg.task!r}")
-    es = episode_set if episode_set is not None else E.load_or_create(cfg.task, progress=cfg.progress)
+    all_jobs = jobs(cfg)
+    es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
+                                                                      progress=cfg.progress)
     n = min(cfg.episodes or len(es.episodes), len(es.episodes))
     env = sim.make(cfg.task)
+    reps = representations_of(cfg)
     if models is None and run is not None and (run / "graph.npz").exists():
-        models = load_run(run, ds, cfg.device, need_vae=any(m == "vae" for m, _ in jobs(cfg)))
+        models = load_run(run, ds, cfg.device, reps=reps, rep_configs=rep_configs(cfg))
     if models is None and needs_run(cfg):
-        raise SystemExit(f"error: methods {[m for m, _ in jobs(cfg) if m in LEARNED_METHODS]} need a run folder "
+        raise SystemExit(f"error: methods {[m.name for m, _ in all_jobs if m.uses_run_graph]} need a run folder "
                          f"with graph.npz ({run})")
-    name = run_name(cfg, models)
+    missing = [r for r in reps if models is not None and r not in models.reps]
+    if missing:
+        raise SystemExit(f"error: representations {missing} are not loaded in the run")
     oracle_graph = None
-    if any(m == "oracle" for m, _ in jobs(cfg)) or models is None:
+    if any(m.planner == "oracle" for m, _ in all_jobs) or models is None:
         oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None)
-    meta = {"data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
-            "variant": getattr(models, "variant", {}) if models is not None else {},
-            "inverse_model": str(inverse_path) if inverse_path else None,
-            "inverse_model_sha": file_sha(inverse_path) if inverse_path else None}
+    inverse_sha = file_sha(inverse_path) if inverse_path else None
+    data_fp = _data_fingerprint(ds)
+    train_code = (getattr(models, "config", None) or {}).get("code_version") if models is not None else None
     summaries, step_change = [], None
-    for method, servo in jobs(cfg):
-        stem = f"{method}--{servo}--{name}"
-        out_dir = Path(cfg.results) / cfg.task
-        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, agent_key(cfg),
-                                                    meta["inverse_model_sha"] if servo == "learned" else None)
+    out_dir = Path(cfg.results) / cfg.task
+    for method, servo in all_jobs:
+        rep = models.reps[method.representation] if method.representation else None
+        ident = identity(cfg, method, servo, env, es, models, rep, inverse_sha, data_fp)
+        key = short_hash(ident)
+        base = {"identity": ident, "result_key": key, "task": cfg.task, "method": method.name,
+                "representation": method.representation, "planner": method.planner, "servo": servo,
+                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": variant_label(models, rep),
+                "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
+                "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],
+                "agent_key": agent_key(cfg), "agent": {k: getattr(cfg, k) for k in AGENT_FIELDS},
+                "code": {"train": (rep.identity.get("code_version") if rep is not None else None) or train_code,
+                         "eval": code_version()},
+                "code_version": code_version(),
+                "seeds": {"data": ds.meta.get("seed"), "train": cfg.seed,
+                          "local_metric": ((models.config or {}).get("seeds") or {}).get("local_metric")
+                          if models is not None else None,
+                          "representation": rep.identity.get("seed") if rep is not None else None},
+                "threads": {"train": (rep.identity.get("torch_threads") if rep is not None else None)
+                            or ((models.config or {}).get("torch_threads") if models is not None else None),
+                            "eval": cfg.eval_threads},
+                "train_seconds": rep.identity.get("train_seconds") if rep is not None else None,
+                "data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
+                "variant": getattr(models, "variant", {}) if models is not None else {},
+                "inverse_model": str(inverse_path) if inverse_path and servo == "learned" else None,
+                "inverse_model_sha": inverse_sha if servo == "learned" else None}
+        stem = result_stem(ident)
+        recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, key)
         if recs is not None:
             print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
             summaries.append({**recs[0], **summarise(recs), "records": recs})
             continue
         if cfg.escape and step_change is None:
             step_change = image_step_change(ds)  # once for every job of this data set
-        recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph, inverse_path,
-                                     name, out_dir, meta, step_change)
+        recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,
+                                     inverse_path if servo == "learned" else None, out_dir, base, step_change)
         summaries.append({**summary, "records": recs})
     env.close()
     return summaries
@@ -522,7 +696,7 @@ def main(argv=None) -> list[dict]:
     import tyro
 
     cfg = tyro.cli(ClosedLoopConfig, args=argv)
-    check_escape(cfg.stuck_window, cfg.stuck_change)  # before collecting or training anything
+    check_inputs(cfg)  # before collecting or training anything
     t0 = time.time()
     import torch
     torch.set_num_threads(cfg.threads)
@@ -532,12 +706,11 @@ def main(argv=None) -> list[dict]:
     seconds["evaluate"] = round(time.time() - t_eval, 1)
     seconds["total"] = round(time.time() - t0, 1)
     print()
-    print(f"{cfg.task}: {len(summaries[0]['records']) if summaries else 0} fixed episodes, data {data}, "
-          f"run {run}, code {code_version()}")
+    print(f"{cfg.task}: {len(summaries[0]['records']) if summaries else 0} fixed {cfg.episode_set} episodes, "
+          f"data {data}, run {run}, code {code_version()}")
     print(table(summaries))
     print(f"\nwall time: {seconds} (s) on {os.cpu_count()} CPU cores")
-    name = summaries[0]["name"] if summaries else run_name(cfg)
-    atomic_write_json(Path(cfg.results) / cfg.task / f"closed_loop--{name}.timing.json",
+    atomic_write_json(Path(cfg.results) / cfg.task / f"closed_loop--seed{cfg.seed}.timing.json",
                       {"seconds": seconds, "config": asdict(cfg), "cpu_count": os.cpu_count(),
                        "code_version": code_version()})
     return summaries
@@ -545,6 +718,7 @@ def main(argv=None) -> list[dict]:
 
 if __name__ == "__main__":
     from collect.dataset import DatasetError
+    from eval.methods import MethodError as _ME  # noqa: F401  (a ValueError)
     try:
         main()
     except (ValueError, FileNotFoundError, DatasetError) as e:  # bad input: one line that names it

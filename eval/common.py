@@ -64,27 +64,7 @@ def read_jsonl(path) -> list[dict]:
     return out
 
 
-_VERSION: str | None = None
-
-
-def code_version() -> str:
-    """`git describe`-style id of the working tree ('<short sha>' or '<short sha>-dirty'); the package
-    version when git is unavailable."""
-    global _VERSION
-    if _VERSION is None:
-        try:
-            sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                                 text=True, timeout=10, check=True).stdout.strip()
-            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                                   capture_output=True, text=True, timeout=10).stdout.strip()
-            _VERSION = sha + ("-dirty" if dirty else "")
-        except (OSError, subprocess.SubprocessError):
-            from importlib import metadata
-            try:
-                _VERSION = "pkg-" + metadata.version("plan2vec-bench")
-            except metadata.PackageNotFoundError:
-                _VERSION = "unknown"
-    return _VERSION
+from collect.provenance import code_version  # noqa: E402,F401  (re-exported: eval scripts import it from here)
 
 
 def single_query_threads() -> None:

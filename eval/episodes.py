@@ -1,7 +1,9 @@
 """Fixed, versioned evaluation episodes: `eval/episodes/<task>-v<k>.json`.
 
-An episode set is drawn from a fixed evaluation seed (EVAL_SEED_BASE + a stable hash of the task id),
-never from a collection seed, so no episode is a training frame. Episode i uses only
+Every task has two sets drawn by the same generator: **test** (`<task>-v<k>.json`, reported by the
+leaderboard, never used to choose a setting) and **dev** (`<task>-dev-v<k>.json`, for every choice of
+setting). A set is drawn from a fixed evaluation seed (EVAL_SEED_BASE + a stable hash of the task id, and
+of "<task>/dev" for dev), never from a collection seed, so no episode is a training frame. Episode i uses only
 SeedSequence([eval_seed, i]): regenerating one episode needs no others, and the same code on another
 machine draws the same episodes. The file stores, per episode, the start reset spec, the goal state,
 a reset spec that reproduces the goal (for tasks that cannot render an arbitrary state), the optimal
@@ -44,9 +46,16 @@ class EpisodeError(RuntimeError):
     """An episode file is missing, malformed, or differs from what the generator draws."""
 
 
-def eval_seed(task: str) -> int:
-    """The fixed evaluation seed of a task: EVAL_SEED_BASE + a stable (sha256) hash of the id."""
-    h = int(hashlib.sha256(task.encode()).hexdigest()[:8], 16) % 1_000_000
+KINDS = ("test", "dev")
+
+
+def eval_seed(task: str, kind: str = "test") -> int:
+    """The fixed evaluation seed of a task's set: EVAL_SEED_BASE + a stable (sha256) hash of the id
+    (of "<id>/dev" for the dev set)."""
+    if kind not in KINDS:
+        raise EpisodeError(f"episode set must be one of {KINDS}, got {kind!r}")
+    key = task if kind == "test" else f"{task}/{kind}"
+    h = int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) % 1_000_000
     return EVAL_SEED_BASE + h
 
 
@@ -83,32 +92,42 @@ class EpisodeSet:
     episodes: list[Episode]
     protocol: dict
     generator: str = GENERATOR
+    kind: str = "test"
+    """'test' (reported) or 'dev' (for choosing settings)"""
 
     def to_dict(self) -> dict:
         from dataclasses import asdict
-        return {"task": self.task, "version": self.version, "seed": self.seed, "generator": self.generator,
-                "protocol": self.protocol, "n": len(self.episodes), "episodes": [asdict(e) for e in self.episodes]}
+        d = {"task": self.task, "version": self.version, "seed": self.seed, "generator": self.generator,
+             "protocol": self.protocol, "n": len(self.episodes), "episodes": [asdict(e) for e in self.episodes]}
+        if self.kind != "test":  # test files keep the layout they were committed with
+            d = {"kind": self.kind, **d}
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "EpisodeSet":
         return cls(task=d["task"], version=int(d["version"]), seed=int(d["seed"]), protocol=d["protocol"],
-                   generator=d.get("generator", GENERATOR), episodes=[Episode(**e) for e in d["episodes"]])
+                   generator=d.get("generator", GENERATOR), episodes=[Episode(**e) for e in d["episodes"]],
+                   kind=d.get("kind", "test"))
 
     def fingerprint(self) -> str:
         """sha256 of the canonical JSON of the episodes (identical sets ⇔ identical fingerprints)."""
         return hashlib.sha256(json.dumps(self.to_dict()["episodes"], sort_keys=True).encode()).hexdigest()[:16]
 
 
-def episodes_path(task: str, version: int = EPISODES_VERSION, directory: Path | None = None) -> Path:
-    return Path(directory or EPISODES_DIR) / f"{task}-v{version}.json"
+def episodes_path(task: str, version: int = EPISODES_VERSION, directory: Path | None = None,
+                  kind: str = "test") -> Path:
+    mid = "" if kind == "test" else f"-{kind}"
+    return Path(directory or EPISODES_DIR) / f"{task}{mid}-v{version}.json"
 
 
-def _family(task: str) -> str:
-    if task.startswith("pointmass-"):
-        return "pointmass"
-    if task.startswith("rope"):
-        return "rope"
-    raise EpisodeError(f"no evaluation-episode protocol for task {task!r}: add one in eval/episodes.py")
+def _generator(task: str) -> str:
+    """The episode generator the task's traits name (sim.traits(task).episodes)."""
+    import sim
+    name = sim.traits(task).episodes
+    if name not in GENERATORS:
+        raise EpisodeError(f"task {task!r}: its traits name episode generator {name!r}; known: "
+                           f"{', '.join(GENERATORS)} (add one in eval/episodes.py)")
+    return name
 
 
 def goal_image(env, ep: Episode) -> np.ndarray:
@@ -167,7 +186,7 @@ def _rope_episode(env, seed: int, i: int) -> Episode:
 
 
 def protocol(task: str) -> dict:
-    if _family(task) == "pointmass":
+    if _generator(task) == "free-space":
         return {"n": POINTMASS_N, "min_geodesic": POINTMASS_MIN_GEODESIC, "budget": POINTMASS_BUDGET,
                 "success": "||position - goal|| < 0.04 at any step", "optimal": "geodesic (m)",
                 "start": "uniform in free space, velocity 0", "goal": "uniform in free space"}
@@ -177,16 +196,19 @@ def protocol(task: str) -> dict:
             "start": "env.reset(seed) (seeded random rope)", "goal": "start + m random pick-and-place moves"}
 
 
-def generate(task: str, n: int | None = None, env=None, progress: bool = False) -> EpisodeSet:
-    """Draw the evaluation episodes of `task` (deterministic: same code → same set)."""
+# episode generator name (a task trait) -> (make(env, seed, i) -> Episode, default number of episodes)
+GENERATORS = {"free-space": (_pointmass_episode, POINTMASS_N), "pick-place-moves": (_rope_episode, ROPE_N)}
+
+
+def generate(task: str, n: int | None = None, env=None, progress: bool = False, kind: str = "test") -> EpisodeSet:
+    """Draw the `kind` evaluation episodes of `task` (deterministic: same code → same set)."""
     import sim
 
-    fam = _family(task)
+    make, n_default = GENERATORS[_generator(task)]
     own = env is None
     env = env or sim.make(task)
-    seed = eval_seed(task)
-    n = n or (POINTMASS_N if fam == "pointmass" else ROPE_N)
-    make = _pointmass_episode if fam == "pointmass" else _rope_episode
+    seed = eval_seed(task, kind)
+    n = n or n_default
     it = range(n)
     if progress:
         from tqdm import tqdm
@@ -196,15 +218,16 @@ def generate(task: str, n: int | None = None, env=None, progress: bool = False) 
     finally:
         if own:
             env.close()
-    return EpisodeSet(task=task, version=EPISODES_VERSION, seed=seed, episodes=eps, protocol=protocol(task))
+    return EpisodeSet(task=task, version=EPISODES_VERSION, seed=seed, episodes=eps, protocol=protocol(task),
+                      kind=kind)
 
 
 def save(es: EpisodeSet, path: Path | None = None) -> Path:
-    return atomic_write_json(path or episodes_path(es.task, es.version), es.to_dict(), indent=1)
+    return atomic_write_json(path or episodes_path(es.task, es.version, kind=es.kind), es.to_dict(), indent=1)
 
 
-def load(task: str, version: int = EPISODES_VERSION, path: Path | None = None) -> EpisodeSet:
-    p = Path(path) if path else episodes_path(task, version)
+def load(task: str, version: int = EPISODES_VERSION, path: Path | None = None, kind: str = "test") -> EpisodeSet:
+    p = Path(path) if path else episodes_path(task, version, kind=kind)
     if not p.exists():
         raise EpisodeError(f"{p}: no evaluation episodes for {task!r} v{version} "
                            f"(write them with `python -m eval.episodes --task {task}`)")
@@ -212,19 +235,19 @@ def load(task: str, version: int = EPISODES_VERSION, path: Path | None = None) -
         es = EpisodeSet.from_dict(json.loads(p.read_text()))
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise EpisodeError(f"{p}: malformed episode file ({e})") from None
-    if es.task != task or es.version != version:
-        raise EpisodeError(f"{p}: holds {es.task!r} v{es.version}, expected {task!r} v{version}")
+    if es.task != task or es.version != version or es.kind != kind:
+        raise EpisodeError(f"{p}: holds {es.task!r} {es.kind} v{es.version}, expected {task!r} {kind} v{version}")
     return es
 
 
-def load_or_create(task: str, version: int = EPISODES_VERSION, progress: bool = True) -> EpisodeSet:
+def load_or_create(task: str, version: int = EPISODES_VERSION, progress: bool = True, kind: str = "test") -> EpisodeSet:
     """The committed episode file; generated and written once if it does not exist yet."""
     try:
-        return load(task, version)
+        return load(task, version, kind=kind)
     except EpisodeError:
-        if version != EPISODES_VERSION:
-            raise
-        es = generate(task, progress=progress)
+        if version != EPISODES_VERSION or episodes_path(task, version, kind=kind).exists():
+            raise  # a malformed committed file is an error, never silently replaced
+        es = generate(task, progress=progress, kind=kind)
         save(es)
         return es
 
@@ -242,7 +265,7 @@ def _close(a, b, tol=1e-9) -> bool:
 def verify(es: EpisodeSet, n: int | None = None, images: bool = True, env=None) -> list[str]:
     """Regenerate the first n episodes (all by default) and compare; returns a list of differences
     (empty = identical). Goal-image hash differences are reported separately with 'image:'."""
-    fresh = generate(es.task, n=n or len(es.episodes), env=env)
+    fresh = generate(es.task, n=n or len(es.episodes), env=env, kind=es.kind)
     problems = []
     for a, b in zip(es.episodes, fresh.episodes):
         for f in ("start", "goal_state", "goal_spec", "optimal", "budget", "start_distance"):
@@ -278,11 +301,13 @@ def main(argv=None) -> None:
         """verify only the first n episodes (default: all)"""
         overwrite: bool = False
         """rewrite an existing file (only when the protocol version was bumped)"""
+        kind: str = "test"
+        """'test' (reported) or 'dev' (for choosing settings)"""
 
     cfg = tyro.cli(EpisodesConfig, args=argv)
-    p = episodes_path(cfg.task)
+    p = episodes_path(cfg.task, kind=cfg.kind)
     if cfg.verify:
-        es = load(cfg.task)
+        es = load(cfg.task, kind=cfg.kind)
         problems = verify(es, n=cfg.n_verify)
         for line in problems:
             print(line)
@@ -290,10 +315,10 @@ def main(argv=None) -> None:
               f"(fingerprint {es.fingerprint()})")
         raise SystemExit(1 if any(not x.startswith("image:") for x in problems) else 0)
     if p.exists() and not cfg.overwrite:
-        es = load(cfg.task)
+        es = load(cfg.task, kind=cfg.kind)
         print(f"{p} exists ({len(es.episodes)} episodes, fingerprint {es.fingerprint()}); --verify checks it")
         return
-    es = generate(cfg.task, progress=True)
+    es = generate(cfg.task, progress=True, kind=cfg.kind)
     save(es, p)
     print(f"wrote {p}: {len(es.episodes)} episodes, fingerprint {es.fingerprint()}")
 

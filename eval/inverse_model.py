@@ -74,8 +74,14 @@ class InverseModelConfig:
     """torch CPU threads"""
 
 
+def _pick_place(task: str) -> bool:
+    """The task's learned servo predicts one pick-and-place per decision (its traits say 'heatmap')."""
+    import sim
+    return sim.traits(task).inverse_model == "heatmap"
+
+
 def resolve(cfg: InverseModelConfig, task: str) -> tuple[int, str]:
-    rope = task.startswith("rope")
+    rope = _pick_place(task)
     k = cfg.k_max if cfg.k_max is not None else (1 if rope else 4)
     target = cfg.target if cfg.target != "auto" else ("first" if rope else "sum")
     if k < 1:
@@ -85,7 +91,7 @@ def resolve(cfg: InverseModelConfig, task: str) -> tuple[int, str]:
 
 def resolve_arch(cfg: InverseModelConfig, task: str) -> tuple[str, int, int]:
     """(architecture, steps, batch) with the defaults filled in; errors for combinations that make no sense."""
-    rope = task.startswith("rope")
+    rope = _pick_place(task)
     arch = cfg.arch if cfg.arch != "auto" else ("heatmap" if rope and cfg.obs == "image" else "regress")
     if arch == "heatmap":
         k, target = resolve(cfg, task)
@@ -291,7 +297,7 @@ def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = 
               "val_mse": float(((pn - yn) ** 2).mean()), "val_mse_constant": float(((const - yn) ** 2).mean()),
               "val_cosine_median": float(np.median(cos)), "train_loss_last": float(np.mean(losses[-100:])),
               "train_seconds": round(time.time() - t0, 1)}
-    if ds.task.startswith("rope") and target == "first" and cfg.obs == "image":  # every heatmap model too
+    if _pick_place(ds.task) and target == "first" and cfg.obs == "image":  # every heatmap model too
         report.update(pick_place_errors(ds, i, pred, y))
     model.info = report
     model.save(out_path, extra={"config": asdict(cfg), "k_max": k_max, "target": target, "obs": cfg.obs,

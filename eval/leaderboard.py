@@ -1,15 +1,18 @@
-"""The leaderboard: tasks × methods × servos × training seeds (+ ablation rows), from result files.
+"""The leaderboard: tasks × methods × servos × seeds (+ ablation rows), built from result records.
 
     python eval/leaderboard.py                       # aggregate results/ into leaderboard/
     python eval/leaderboard.py --run                 # first run the grid (collect/train/evaluate what is missing)
     python eval/leaderboard.py --run --tasks pointmass-open --seeds 0 1 2 --no-ablations
 
-Aggregation: every `results/<task>/<method>--<servo>--<name>.jsonl` is one training seed of one row;
-the row key is (task, method, servo, ablation tag), the tag being the part of <name> after
-"seed<s>" (e.g. "seed1-rgt-soft" → tag "rgt-soft"; "" = the default configuration). Per row: success,
-SPL, steps on success, final distance, improvement, planning and localisation time per decision,
-each with a 95% hierarchical bootstrap interval (seeds resampled, then episodes within each seed:
-`eval.scoring.bootstrap_ci`). Every row names its seeds, data-set size(s) and code version(s).
+Aggregation reads records, never file names: every record under `results/` carries its identity
+(eval.closed_loop.identity: task, method = representation/planner, the representation's config hash,
+planner settings, servo, episode set, protocol hash, seed). A row is one (task, method, servo, ablation
+label, representation config hash, planner settings, protocol hash, episode set); its seeds are the
+records' seeds, and results that differ in any of those never pool. Per row: success, SPL, steps on
+success, final distance, improvement, planning time per decision and per episode, localisation time,
+each with a 95% hierarchical bootstrap interval (seeds resampled, then episode indices jointly across
+seeds: `eval.scoring.bootstrap_ci`). Every row names its seeds, data-set size(s), training wall time
+and the code versions of training and evaluation.
 
 Writes leaderboard/leaderboard.md (README tables), leaderboard.csv, leaderboard.json,
 leaderboard/success.png (success with intervals) and leaderboard/success_vs_time.png.
@@ -38,8 +41,20 @@ import numpy as np
 from eval.common import ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl
 from eval.scoring import bootstrap_ci, episode_metric
 
-ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "localise_ms")
-METHOD_ORDER = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random")
+ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
+               "localise_ms")
+# display order: these representations first (the rest alphabetically after them), then reference planners
+REP_ORDER = ("plan2vec", "local-metric", "vae", "crl", "hilp", "qrl")
+PLANNER_ORDER = ("greedy", "interp")
+REFERENCE_ORDER = ("dijkstra", "oracle", "random")
+
+
+def method_sort_key(method: str) -> tuple:
+    rep, _, planner = method.rpartition("/")
+    if not rep:
+        return (2, REFERENCE_ORDER.index(method) if method in REFERENCE_ORDER else 99, "", method)
+    known = REP_ORDER.index(rep) if rep in REP_ORDER else len(REP_ORDER)
+    return (0 if rep in REP_ORDER else 1, known, rep, PLANNER_ORDER.index(planner) if planner in PLANNER_ORDER else 9)
 
 # ablations: (tag, extra plan2vec.train arguments); the tag must match closed_loop.run_name's
 ABLATIONS: dict[str, tuple[str, ...]] = {
@@ -69,12 +84,12 @@ class LeaderboardConfig:
     """--run: tasks"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """--run: training seeds (≥ 3 for the leaderboard)"""
-    methods: tuple[str, ...] = METHOD_ORDER
-    """--run: planners"""
+    methods: tuple[str, ...] = ("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy", "oracle", "random")
+    """--run: methods (representation/planner or a reference planner)"""
     servos: tuple[str, ...] = ("learned", "oracle")
     """--run: servos"""
     frames: int = 20000
-    """--run: frames per data set (one data set per task, seed 0)"""
+    """--run: frames per data set (one data set per task and seed: collection seed = training seed)"""
     episodes: int | None = None
     """--run: first n evaluation episodes only (default all)"""
     main: bool = True
@@ -84,7 +99,7 @@ class LeaderboardConfig:
     """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
     ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
     """--run: tasks of the ablation rows"""
-    ablation_methods: tuple[str, ...] = ("plan2vec-greedy", "plan2vec-interp")
+    ablation_methods: tuple[str, ...] = ("plan2vec/greedy", "plan2vec/interp")
     """--run: methods of the ablation rows"""
     ablation_servos: tuple[str, ...] = ("learned",)
     """--run: servos of the ablation rows"""
@@ -109,57 +124,85 @@ class LeaderboardConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-def tag_of(name: str) -> str:
-    m = re.match(r"seed\d+(?:-(.*))?$", name)
-    return (m.group(1) or "") if m else name
+class NoRecords(SystemExit):
+    """No result records were found: nothing to build (the existing tables are left untouched)."""
+
+
+def row_key(rec: dict) -> tuple:
+    """What makes two results one row (differing only in seed): read from the record's identity."""
+    ident = rec.get("identity") or {}
+    rep = ident.get("representation") or {}
+    return (rec["task"], rec["method"], rec["servo"], rec.get("ablation", "default"), rep.get("config_hash"),
+            json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
+            rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"))
 
 
 def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
-    """{(task, method, servo, tag, agent key): {seed: records}} from every result JSONL under `results`.
-    Results of different agent settings (closed_loop.agent_key) are never pooled into one row."""
+    """{row key: {seed: records}} from every result JSONL under `results` (its records' identities; file
+    names are not read). Files without an identity (older versions) are skipped with a warning."""
     rows: dict[tuple, dict[int, list[dict]]] = defaultdict(dict)
+    where: dict[tuple, Path] = {}
     for p in sorted(Path(results).glob("*/*.jsonl")):
         recs = read_jsonl(p)
-        if not recs or "method" not in recs[0]:
+        if not recs:
             continue
         r0 = recs[0]
-        key = (r0["task"], r0["method"], r0["servo"], tag_of(r0["name"]), r0.get("agent_key"))
-        seed = int(r0.get("seed", 0))
+        if "identity" not in r0 or "result_key" not in r0:
+            print(f"[leaderboard] warning: {p} has no result identity (written by an older version); skipped")
+            continue
+        if any(r.get("result_key") != r0["result_key"] for r in recs):
+            raise ValueError(f"{p}: records of different results in one file")
+        key = row_key(r0)
+        seed = int(r0["seed"])
         if seed in rows[key]:
-            raise ValueError(f"{p}: seed {seed} of {key} appears twice among the result files")
+            raise ValueError(f"{p}: seed {seed} of row {key[:4]} also in {where[key + (seed,)]}")
         rows[key][seed] = recs
+        where[key + (seed,)] = p
     return rows
 
 
+def _sorted_set(values) -> list:
+    return sorted({v for v in values if v is not None}, key=str)
+
+
 def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
-    task, method, servo, tag, akey = key
+    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set = key
     seeds = sorted(by_seed)
     allrecs = [r for s in seeds for r in by_seed[s]]
-    row = {"task": task, "method": method, "servo": servo, "ablation": tag or "default", "agent_key": akey,
-           "agent": allrecs[0].get("agent"), "seeds": seeds,
-           "n_seeds": len(seeds), "episodes_per_seed": sorted({len(by_seed[s]) for s in seeds}),
-           "data_frames": sorted({r.get("data_frames") for r in allrecs if r.get("data_frames") is not None}),
-           "graph": sorted({r.get("graph", "") for r in allrecs}),
-           "n_nodes": sorted({r.get("n_nodes") for r in allrecs if r.get("n_nodes") is not None}),
-           "code_version": sorted({r.get("code_version", "unknown") for r in allrecs}),
-           "episodes_version": sorted({r.get("episodes_version") for r in allrecs}),
-           "variant": allrecs[0].get("variant", {})}
+    r0 = allrecs[0]
+    row = {"task": task, "method": method, "representation": r0.get("representation"),
+           "planner": r0.get("planner"), "servo": servo, "ablation": ablation,
+           "representation_config_hash": cfg_hash, "planner_settings": json.loads(planner_settings),
+           "protocol_hash": proto, "protocol": r0.get("protocol"), "episode_set": ep_set,
+           "episodes_fingerprint": ep_fp, "agent_key": r0.get("agent_key"), "agent": r0.get("agent"),
+           "seeds": seeds, "n_seeds": len(seeds), "episodes_per_seed": sorted({len(by_seed[s]) for s in seeds}),
+           "data_frames": _sorted_set(r.get("data_frames") for r in allrecs),
+           "graph": _sorted_set(r.get("graph") for r in allrecs),
+           "n_nodes": _sorted_set(r.get("n_nodes") for r in allrecs),
+           "code_version": _sorted_set((r.get("code") or {}).get("eval") or r.get("code_version") for r in allrecs),
+           "code_train": _sorted_set((r.get("code") or {}).get("train") for r in allrecs),
+           "seeds_of_parts": {str(s): by_seed[s][0].get("seeds") for s in seeds},
+           "threads": {str(s): by_seed[s][0].get("threads") for s in seeds},
+           "train_seconds": {str(s): by_seed[s][0].get("train_seconds") for s in seeds},
+           "episodes_version": _sorted_set(r.get("episodes_version") for r in allrecs),
+           "variant": r0.get("variant", {})}
     for m in ROW_METRICS:
-        groups = [[episode_metric(r, m) for r in by_seed[s]] for s in seeds]
+        groups = [{r["episode"]: episode_metric(r, m) for r in by_seed[s]} for s in seeds]
         mean, lo, hi = bootstrap_ci(groups, n_boot=n_boot, seed=boot_seed)
         row[m] = {"mean": mean, "lo": lo, "hi": hi}
-        row[m]["per_seed"] = [float(np.nanmean(g)) if np.isfinite(g).any() else float("nan")
-                              for g in map(np.asarray, groups)]
+        row[m]["per_seed"] = [float(np.nanmean(list(g.values()))) if np.isfinite(list(g.values())).any()
+                              else float("nan") for g in groups]
     allp = np.array([t for r in allrecs for t in r.get("plan_ms_all", [])])
     row["plan_ms_median_per_decision"] = float(np.median(allp)) if allp.size else float("nan")
+    ts = [v for v in row["train_seconds"].values() if v is not None]
+    row["train_seconds_mean"] = float(np.mean(ts)) if ts else float("nan")
     return row
 
 
 def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
     rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in load_results(results).items()]
-    order = {m: i for i, m in enumerate(METHOD_ORDER)}
-    rows.sort(key=lambda r: (r["task"], r["ablation"] != "default", r["ablation"], r["servo"],
-                             order.get(r["method"], 99), r["method"]))
+    rows.sort(key=lambda r: (r["task"], r["episode_set"] != "test", r["ablation"] != "default", r["ablation"],
+                             r["servo"], method_sort_key(r["method"]), r["protocol_hash"] or ""))
     return rows
 
 
@@ -176,46 +219,74 @@ def _fmt_plain(x: float, digits: int) -> str:
     return f"{x:.{digits}f}" if np.isfinite(x) else "–"
 
 
+def _has_improvement(task: str) -> bool:
+    """Show the normalised improvement for manipulation tasks (their partial progress matters)."""
+    import sim
+    try:
+        return sim.traits(task).family == "manipulation"
+    except sim.UnknownTaskError:
+        return True
+
+
+def _labels(rs: list[dict]) -> dict[int, str]:
+    """Row labels: the method, plus the protocol hash where one method appears under several protocols
+    (e.g. another success radius), plus the representation config hash where it has several configs."""
+    out = {}
+    for i, r in enumerate(rs):
+        same = [q for q in rs if (q["method"], q["servo"], q["ablation"]) == (r["method"], r["servo"], r["ablation"])]
+        label = r["method"]
+        if len({q["protocol_hash"] for q in same}) > 1:
+            label += f" (protocol {str(r['protocol_hash'])[:8]})"
+        if len({q["representation_config_hash"] for q in same}) > 1:
+            label += f" (config {str(r['representation_config_hash'])[:8]})"
+        out[i] = label
+    return out
+
+
 def markdown(rows: list[dict], meta: dict) -> str:
-    lines = [f"<!-- generated by `python eval/leaderboard.py` from {meta['results']} at {meta['written']} -->", ""]
-    lines.append("Success and SPL in %, mean [95% bootstrap CI over seeds × episodes]; steps = mean decision "
-                 "steps of successful episodes; plan ms = median planning time per decision.")
+    lines = [f"<!-- generated by `python eval/leaderboard.py` from {meta['results']} -->", ""]
+    lines.append("Success and SPL in %, mean [95% bootstrap CI: seeds resampled, then episodes jointly across seeds]; "
+                 "steps = mean decision steps of successful episodes; plan ms = median planning time per decision, "
+                 "plan ms/ep = mean planning time per episode; train s = mean training wall time of the "
+                 "representation per seed; code = evaluation commit(s).")
     for task in sorted({r["task"] for r in rows}):
-        for part, sel in (("", lambda r: r["ablation"] == "default"), (" — ablations", lambda r: r["ablation"] != "default")):
-            rs = [r for r in rows if r["task"] == task and sel(r)]
-            if not rs:
-                continue
-            rope = task.startswith("rope")
-            lines += ["", f"### {task}{part}", ""]
-            head = ["method", "servo"] + (["ablation"] if part else []) + ["success %", "SPL %", "steps",
-                    "final dist"] + (["improvement %"] if rope else []) + ["plan ms", "seeds", "frames", "code"]
-            lines.append("| " + " | ".join(head) + " |")
-            lines.append("|" + "---|" * len(head))
-            seen = {}
-            for r in rs:
-                seen[(r["method"], r["servo"], r["ablation"])] = seen.get((r["method"], r["servo"], r["ablation"]), 0) + 1
-            for r in rs:
-                label = r["method"] if seen[(r["method"], r["servo"], r["ablation"])] == 1 else \
-                    f"{r['method']} (agent {r['agent_key']})"
-                cells = [label, r["servo"]] + ([r["ablation"]] if part else []) + [
-                    _fmt(r["success"], pct=True), _fmt(r["spl"], pct=True),
-                    _fmt_plain(r["steps_success"]["mean"], 1), _fmt_plain(r["final_distance"]["mean"], 3)]
-                if rope:
-                    cells.append(_fmt(r["improvement"], pct=True))
-                cells += [_fmt_plain(r["plan_ms_median_per_decision"], 3), ",".join(map(str, r["seeds"])),
-                          ",".join(map(str, r["data_frames"])), ",".join(r["code_version"])]
-                lines.append("| " + " | ".join(cells) + " |")
+        for ep_set in ("test", "dev"):
+            for part, sel in (("", lambda r: r["ablation"] == "default"), (" — ablations", lambda r: r["ablation"] != "default")):
+                rs = [r for r in rows if r["task"] == task and r["episode_set"] == ep_set and sel(r)]
+                if not rs:
+                    continue
+                imp = _has_improvement(task)
+                lines += ["", f"### {task}{'' if ep_set == 'test' else ' (dev episodes)'}{part}", ""]
+                head = ["method", "servo"] + (["ablation"] if part else []) + ["success %", "SPL %", "steps",
+                        "final dist"] + (["improvement %"] if imp else []) + ["plan ms", "plan ms/ep", "train s",
+                                                                             "seeds", "frames", "code"]
+                lines.append("| " + " | ".join(head) + " |")
+                lines.append("|" + "---|" * len(head))
+                labels = _labels(rs)
+                for i, r in enumerate(rs):
+                    cells = [labels[i], r["servo"]] + ([r["ablation"]] if part else []) + [
+                        _fmt(r["success"], pct=True), _fmt(r["spl"], pct=True),
+                        _fmt_plain(r["steps_success"]["mean"], 1), _fmt_plain(r["final_distance"]["mean"], 3)]
+                    if imp:
+                        cells.append(_fmt(r["improvement"], pct=True))
+                    cells += [_fmt_plain(r["plan_ms_median_per_decision"], 3),
+                              _fmt_plain(r["plan_ms_episode"]["mean"], 1), _fmt_plain(r["train_seconds_mean"], 0),
+                              ",".join(map(str, r["seeds"])), ",".join(map(str, r["data_frames"])),
+                              ",".join(r["code_version"])]
+                    lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-CSV_FIELDS = ["task", "method", "servo", "ablation", "agent_key", "n_seeds", "seeds", "data_frames", "n_nodes", "code_version",
-              "episodes_version", "graph"] + [f"{m}_{s}" for m in ROW_METRICS for s in ("mean", "lo", "hi")] + \
-             ["plan_ms_median_per_decision"]
+CSV_FIELDS = ["task", "method", "representation", "planner", "servo", "ablation", "episode_set",
+              "representation_config_hash", "protocol_hash", "agent_key", "n_seeds", "seeds", "data_frames", "n_nodes",
+              "code_version", "code_train", "episodes_version", "graph"] + \
+             [f"{m}_{s}" for m in ROW_METRICS for s in ("mean", "lo", "hi")] + \
+             ["plan_ms_median_per_decision", "train_seconds_mean"]
 
 
 def to_csv(rows: list[dict]) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS)
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
     w.writeheader()
     for r in rows:
         d = {k: (" ".join(map(str, r[k])) if isinstance(r.get(k), list) else r.get(k)) for k in CSV_FIELDS if k in r}
@@ -223,6 +294,7 @@ def to_csv(rows: list[dict]) -> str:
             for s in ("mean", "lo", "hi"):
                 d[f"{m}_{s}"] = f"{r[m][s]:.6g}"
         d["plan_ms_median_per_decision"] = f"{r['plan_ms_median_per_decision']:.6g}"
+        d["train_seconds_mean"] = f"{r['train_seconds_mean']:.6g}"
         w.writerow(d)
     return buf.getvalue()
 
@@ -239,17 +311,19 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
     tasks = sorted({r["task"] for r in main})
     servos = sorted({r["servo"] for r in main})
     fig, axes = plt.subplots(len(servos), 1, figsize=(max(6, 1.6 * len(tasks) * 2), 2.8 * len(servos)), squeeze=False)
-    colours = dict(zip(METHOD_ORDER, plt.cm.tab10.colors))
+    methods = sorted({r["method"] for r in main}, key=method_sort_key)  # every method present, none dropped
+    palette = list(plt.cm.tab10.colors) + list(plt.cm.Dark2.colors) + list(plt.cm.Set1.colors)
+    colours = {m: palette[i % len(palette)] for i, m in enumerate(methods)}
     for ax, servo in zip(axes[:, 0], servos):
-        width = 0.8 / len(METHOD_ORDER)
-        for j, m in enumerate(METHOD_ORDER):
+        width = 0.8 / len(methods)
+        for j, m in enumerate(methods):
             xs, ys, err = [], [], [[], []]
             for i, t in enumerate(tasks):
                 r = next((r for r in main if r["task"] == t and r["method"] == m and r["servo"] == servo), None)
                 if r is None:
                     continue
                 s = r["success"]
-                xs.append(i + (j - len(METHOD_ORDER) / 2 + 0.5) * width)
+                xs.append(i + (j - len(methods) / 2 + 0.5) * width)
                 ys.append(100 * s["mean"])
                 err[0].append(100 * (s["mean"] - s["lo"])); err[1].append(100 * (s["hi"] - s["mean"]))
             if xs:
@@ -297,12 +371,22 @@ def _save(fig, path: Path) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def _display_path(p: Path) -> str:
+    """`p` relative to the repository when inside it (the tables must not depend on where it is cloned)."""
+    try:
+        return str(Path(p).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(p)
+
+
 def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
     """Aggregate `results` and write the markdown, CSV, JSON and plots into `out`."""
     rows = aggregate(results, n_boot, boot_seed)
-    meta = {"results": str(results), "written": time.strftime("%Y-%m-%dT%H:%M:%S"), "n_boot": n_boot,
-            "boot_seed": boot_seed, "interval": "95% percentile bootstrap; seeds resampled, then episodes within seeds",
-            "code_version_of_build": code_version()}
+    if not rows:
+        raise NoRecords(f"error: no result records under {results}; nothing was written (the tables in {out} are "
+                        "left as they are)")
+    meta = {"results": _display_path(results), "n_boot": n_boot, "boot_seed": boot_seed,
+            "interval": "95% percentile bootstrap; seeds resampled, then episode indices jointly across seeds"}
     out = Path(out)
     atomic_write_text(out / "leaderboard.md", markdown(rows, meta))
     atomic_write_text(out / "leaderboard.csv", to_csv(rows))
@@ -341,7 +425,7 @@ def _run_job(cl, threads: int | None = None, after=None) -> dict:
         import torch
         torch.set_num_threads(threads)
         os.environ["OMP_NUM_THREADS"] = str(threads)  # for the trainings it starts as subprocesses
-        cl = dataclasses.replace(cl, threads=threads, vae_args=f"--threads {threads} {cl.vae_args}".strip())
+        cl = dataclasses.replace(cl, threads=threads)
     try:
         data, run, inv, secs = prepare(cl)
         evaluate(cl, data, run, inv)
@@ -380,13 +464,14 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
     if started:
         ray.init(address=cfg.address, log_to_driver=True)
     try:
-        # phase 1: each task's data set (shared by its seeds and ablations), its shards as Ray tasks,
-        # and its episode file, so that no two jobs make either
-        for task, cl in dict((j[0], j[3]) for j in jobs).items():
+        # phase 1: each (task, seed)'s data set (shared by its ablations), its shards as Ray tasks,
+        # and the task's episode file, so that no two jobs make either
+        from eval.closed_loop import data_seed
+        for (task, data), cl in {(j[0], str(j[3].data)): j[3] for j in jobs}.items():
             meta = Path(cl.data) / "meta.json"
             if not meta.exists() or not json.loads(meta.read_text()).get("complete"):
                 print(f"[leaderboard] collecting {cfg.frames} frames of {task} into {cl.data} on Ray", flush=True)
-                collect(CollectConfig(task=task, n=cfg.frames, out=cl.data, seed=cl.data_seed, backend="ray"),
+                collect(CollectConfig(task=task, n=cfg.frames, out=cl.data, seed=data_seed(cl), backend="ray"),
                         out=cl.data, progress=cfg.progress)
             E.load_or_create(task, progress=cfg.progress)
         # phases 2 and 3: every job a task; an ablation job starts once the job it waits for is done
@@ -430,7 +515,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
     for task, seed, tag, methods, servos, args in specs:
         runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag else ""))
         cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
-                              data=root / "data" / f"{task}-n{cfg.frames}-s0",
+                              data=root / "data" / f"{task}-n{cfg.frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
                               episodes=cfg.episodes, results=cfg.results, gifs=0 if tag else 2,
                               train_args=" ".join([cfg.train_args, *args]).strip(),

@@ -1,9 +1,11 @@
-"""What the closed loop needs from a plan2vec run folder, behind one small interface.
+"""What the closed loop needs from a graph run and its representations, behind one small interface.
 
-`RunModels` bundles the learned pieces of a run (local metric + its graph, φ and its node latents, the
-VAE) as numpy-in/numpy-out callables, so planners never touch torch and tests can build a fake run
-("latent = state") without networks. `load_run(run_dir, ds)` builds it from the run-folder contract
-(docs/ARCHITECTURE.md): local_metric.pt, graph.npz, global_metric.pt, node_latents.npy, vae.pt.
+`RunModels` bundles the graph run's local metric and graph (shared by every method) and the loaded
+representations (`LoadedRepresentation`: node latents + distance + identity) as numpy-in/numpy-out
+callables, so planners never touch torch and tests can build a fake run ("latent = state") without
+networks. `load_run(run_dir, ds, reps)` builds it from the run-folder contract (docs/ARCHITECTURE.md):
+local_metric.pt, graph.npz; φ (global_metric.pt, node_latents.npy) and the local-metric encoder are the
+graph run's own representations; every other representation lives in RUN/reps/<name>-<config hash>-s<seed>/.
 """
 from __future__ import annotations
 
@@ -63,14 +65,8 @@ class RunModels:
     neighbour_threshold: float
     search: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]
     """queries (M, D), k → (dist (M, k), node idx (M, k)) over graph.embeddings"""
-    node_latents: np.ndarray | None = None
-    """(N, d) φ of every node (plan2vec planners)"""
-    global_embed: Callable[[np.ndarray], np.ndarray] | None = None
-    """obs (B, ...) → (B, d) φ"""
-    vae_encode: Callable[[np.ndarray], np.ndarray] | None = None
-    """obs (B, ...) → (B, z) VAE posterior means"""
-    vae_node_latents: np.ndarray | None = None
-    """(N, z) VAE means of every node (computed on first use when None)"""
+    reps: dict = field(default_factory=dict)
+    """representation name → LoadedRepresentation (node latents, encode, distance, identity)"""
     obs_kind: str = "image"
     run_dir: Path | None = None
     config: dict = field(default_factory=dict)
@@ -80,10 +76,33 @@ class RunModels:
     """f of a typical one-step move: the median f over the graph's temporal (consecutive-frame) edges
     (None: neighbour_threshold)"""
 
+    graph_hash: str | None = None
+    """content hash of local_metric.pt + graph.npz (the graph every method plans on)"""
+
     def observe(self, obs: np.ndarray, info: dict) -> np.ndarray:
         """The network input of one env observation (a batch of 1)."""
         x = obs if self.obs_kind == "image" else np.asarray(info["state"], dtype=np.float32)
         return np.asarray(x)[None]
+
+
+@dataclass
+class LoadedRepresentation:
+    """A representation ready for the planners: node latents (N, d) of the graph's nodes, `encode` of
+    observations, its distance, and the identity that goes into every result record."""
+
+    name: str
+    node_latents: np.ndarray
+    encode: Callable[[np.ndarray], np.ndarray]
+    """obs (B, ...) → (B, d)"""
+    distance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    """z (N, d), goal (d,) → (N,); None: L2"""
+    straight_lines: bool = True
+    identity: dict = field(default_factory=dict)
+    """name, source, config_hash, config_diff, files_hash, folder, seed, code version and seconds of training"""
+
+    def planning_distance(self):
+        from eval.planners import l2_distance
+        return self.distance or l2_distance
 
 
 def faiss_search(vectors: np.ndarray):
@@ -128,21 +147,28 @@ def run_variant(config: dict) -> dict:
             "obs": find(config, "obs")}
 
 
-def load_run(run_dir, ds, device: str = "auto", need_vae: bool = True, progress: bool = True) -> RunModels:
-    """RunModels from a run folder written by `python -m plan2vec.train` (files per the contract).
+def load_run(run_dir, ds, device: str = "auto", reps=(), rep_configs: dict | None = None,
+             progress: bool = True) -> RunModels:
+    """RunModels from a graph run folder written by `python -m plan2vec.train` (files per the contract),
+    with the representations named in `reps` loaded (their folders must exist: see
+    `eval.representations.ensure_trained`).
 
-    ds: the run's data set (collect.dataset.Dataset): node images for the VAE latents come from it.
-    Missing optional parts (φ, VAE) leave their fields None; their planners then refuse with a message."""
+    ds: the run's data set (collect.dataset.Dataset): node images for the node latents come from it.
+    rep_configs: name → config object of the representations that are not graph-run ones."""
+    from plan2vec.checkpoints import load_checked
     from plan2vec.graph import Graph, NeighbourIndex
     from plan2vec.local_metric import LocalMetric
+
+    from eval.representations import load_representation
 
     run_dir = Path(run_dir)
     for f in ("local_metric.pt", "graph.npz"):
         if not (run_dir / f).exists():
             raise FileNotFoundError(f"{run_dir / f}: missing (train the run with `python -m plan2vec.train "
                                     f"--data DIR --out {run_dir}`)")
-    lm = LocalMetric.load(run_dir / "local_metric.pt", device)
-    g = Graph.load(run_dir / "graph.npz")
+    how = f"delete it and train the run again (python -m plan2vec.train --data DIR --out {run_dir} --resume)"
+    lm = load_checked(LocalMetric.load, run_dir / "local_metric.pt", device, retrain=how)
+    g = load_checked(Graph.load, run_dir / "graph.npz", retrain=how)
     temporal = np.asarray(getattr(g, "temporal", np.zeros(0, bool)), dtype=bool)
     step_scale = float(np.median(g.adj.data[temporal])) if temporal.size == g.adj.nnz and temporal.any() else None
     graph = GraphView(adj=g.adj, frames=np.asarray(g.frames), embeddings=np.asarray(g.embeddings, dtype=np.float32))
@@ -157,25 +183,17 @@ def load_run(run_dir, ds, device: str = "auto", need_vae: bool = True, progress:
     m = RunModels(graph=graph, local_encode=lm.encode, local_score=lm.score,
                   neighbour_threshold=float(lm.neighbour_threshold), search=search,
                   obs_kind=obs_kind, run_dir=run_dir, config=config, variant=run_variant(config),
-                  step_scale=step_scale)
-    if (run_dir / "global_metric.pt").exists():
-        from plan2vec.global_metric import GlobalMetric
-        gm = GlobalMetric.load(run_dir / "global_metric.pt", device)
-        m.global_embed = gm.embed
-        if (run_dir / "node_latents.npy").exists():
-            m.node_latents = np.load(run_dir / "node_latents.npy").astype(np.float32)
-        else:
-            m.node_latents = gm.embed(_node_obs(ds, graph.frames, obs_kind))
-        if m.node_latents.shape[0] != graph.n_nodes:
-            raise ValueError(f"{run_dir / 'node_latents.npy'}: {m.node_latents.shape[0]} rows for "
-                             f"{graph.n_nodes} graph nodes")
-    if need_vae and (run_dir / "vae.pt").exists():
-        from plan2vec.vae import VAE
-        vae = VAE.load(run_dir / "vae.pt", device)
-        m.vae_encode = vae.encode
-        m.vae_node_latents = cached_node_latents(run_dir, "vae", vae.encode, ds, graph.frames, obs_kind,
-                                                 (run_dir / "vae.pt").stat().st_mtime_ns)
+                  step_scale=step_scale, graph_hash=_graph_hash(run_dir))
+    for name in reps:
+        m.reps[name] = load_representation(name, m, ds, device, (rep_configs or {}).get(name))
     return m
+
+
+def _graph_hash(run_dir: Path) -> str:
+    h = hashlib.sha256()
+    for f in ("local_metric.pt", "graph.npz"):
+        h.update(hashlib.sha256((Path(run_dir) / f).read_bytes()).digest())
+    return h.hexdigest()[:16]
 
 
 def _node_obs(ds, frames, obs_kind):

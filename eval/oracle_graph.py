@@ -18,20 +18,27 @@ K_CANDIDATES = 16
 RADIUS_FACTOR, RADIUS_QUANTILE, HOP_COST = 1.25, 0.9, 0.25
 
 
+def _traits(env):
+    import sim
+    return sim.traits(env.task_id)
+
+
 def _is_pointmass(env) -> bool:
-    return hasattr(env, "free_space") and env.task_id.startswith("pointmass-")
+    """A navigation task with walls in free space (edges through walls are dropped)."""
+    return _traits(env).family == "navigation" and hasattr(env, "free_space") and hasattr(env, "walls")
 
 
 def _key(env, states: np.ndarray) -> np.ndarray:
     """Vectors whose L2 neighbours are candidate neighbours under env.state_distance."""
-    if _is_pointmass(env):
-        return np.ascontiguousarray(states[:, :2], dtype=np.float32)
+    d = _traits(env).position_dims
+    if d:
+        return np.ascontiguousarray(states[:, :d], dtype=np.float32)
     return np.ascontiguousarray(states, dtype=np.float32)
 
 
 def _mirror(env, key: np.ndarray) -> np.ndarray | None:
     """The rope's state has no head or tail: also index each state with its keypoints reversed."""
-    if env.task_id.startswith("rope"):
+    if _traits(env).mirror_symmetric:
         n = key.shape[1] // 2
         return np.ascontiguousarray(key.reshape(len(key), n, 2)[:, ::-1].reshape(len(key), -1))
     return None

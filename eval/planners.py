@@ -5,16 +5,16 @@ graph) and shares one final-approach rule: when the current node is the goal nod
 neighbours, the waypoint is the goal itself (`GOAL`), which the servo then drives to (the goal image
 for the learned servo, the goal state for the oracle servo).
 
-| name | next waypoint |
-|---|---|
-| plan2vec-greedy | the neighbour with the smallest V = ‖φ(n) − φ(goal image)‖ (per-step cost: the degree) |
-| plan2vec-interp | the point `step` along the straight line φ(current node) → φ(goal) in latent space, snapped to its nearest node (a latent index: exact up to 5k nodes, HNSW above) |
-| dijkstra | the next hop of a shortest path on the same graph, re-planned every decision (scipy csgraph; edge cost = the local metric f, the graph's edge value; `weight="hops"`: 1 per hop) |
-| vae | greedy on the same graph with ‖z(n) − z(goal image)‖, z = VAE posterior means |
-| oracle | the next hop of a shortest path on the ground-truth state graph |
-| random | a uniformly random neighbour |
+| planner | needs | next waypoint |
+|---|---|---|
+| greedy | a representation | the neighbour with the smallest distance(z(n), z(goal image)) (per-step cost: the degree) |
+| interp | a representation whose straight lines mean something | the point `step` along the straight line z(current node) → z(goal) in latent space, snapped to its nearest node (a latent index: exact up to 5k nodes, HNSW above) |
+| dijkstra | – | the next hop of a shortest path on the same graph (scipy csgraph from the goal, once per episode and again only when the stuck escape bans nodes; edge cost = the local metric f, the graph's edge value; `weight="hops"`: 1 per hop) |
+| oracle | ground truth | the next hop of a shortest path on the ground-truth state graph |
+| random | – | a uniformly random neighbour |
 
-Waypoints are chained (see `Planner`) until at least `min_separation` from the current node;
+A representation (plan2vec.representation) supplies the node latents z and the distance (L2 unless it has
+its own). Waypoints are chained (see `Planner`) until at least `min_separation` from the current node;
 `lookahead` > 1 chains at least that many choices (a farther servo target). Nodes in `Planner.banned`
 (waypoints the closed loop's stuck escape saw the agent fail to move toward) are never chosen while an
 allowed alternative exists.
@@ -30,7 +30,7 @@ from eval.models import GraphView
 GOAL = -1
 HNSW_ABOVE = 5_000  # nodes: exact flat search below, HNSW (per-query cost flat in N) above
 
-PLANNERS = ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random")
+from eval.methods import PLANNER_NAMES as PLANNERS  # noqa: E402  greedy, interp, dijkstra, oracle, random
 
 
 class PlannerError(ValueError):
@@ -130,13 +130,19 @@ class Planner:
         raise NotImplementedError
 
 
-class GreedyPlanner(Planner):
-    """Step to the neighbour whose latent is nearest the goal's (plan2vec-greedy; vae with VAE latents)."""
+def l2_distance(z: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    return ((z - goal) ** 2).sum(1)  # squared: the same order, no square root per decision
 
-    def __init__(self, graph: GraphView, node_latents: np.ndarray, name: str, lookahead: int = 1, **sep):
+
+class GreedyPlanner(Planner):
+    """Step to the neighbour whose latent is nearest the goal's under the representation's distance."""
+
+    def __init__(self, graph: GraphView, node_latents: np.ndarray, name: str = "greedy", lookahead: int = 1,
+                 distance=None, **sep):
         super().__init__(graph, lookahead, **sep)
         self.z = np.asarray(node_latents, dtype=np.float32)
         self.name = name
+        self.distance = distance or l2_distance
         self.zg = None
 
     def begin(self, goal_node, goal_feature=None):
@@ -147,7 +153,7 @@ class GreedyPlanner(Planner):
         nb = self.allowed(self.graph.neighbours(node))
         if len(nb) == 0:
             return GOAL
-        v = ((self.z[nb] - self.zg) ** 2).sum(1)
+        v = self.distance(self.z[nb], self.zg)
         return int(nb[np.argmin(v)])
 
 
@@ -156,11 +162,12 @@ class InterpPlanner(Planner):
 
     step: latent distance per waypoint, in units of the median latent length of a graph edge."""
 
-    name = "plan2vec-interp"
+    name = "interp"
 
     def __init__(self, graph: GraphView, node_latents: np.ndarray, step: float = 1.0, k: int = 8,
-                 index: LatentIndex | None = None, seed: int = 0, **sep):
+                 index: LatentIndex | None = None, seed: int = 0, name: str = "interp", **sep):
         super().__init__(graph, 1, **sep)
+        self.name = name
         self.z = np.asarray(node_latents, dtype=np.float32)
         self.index = index or LatentIndex(self.z)
         coo = graph.adj.tocoo()
@@ -203,8 +210,9 @@ class InterpPlanner(Planner):
 
 
 class ShortestPathPlanner(Planner):
-    """Next hop of a shortest path to the goal node, re-planned every decision (single-source Dijkstra
-    from the goal over the symmetric graph: d(n) = distance n → goal; next = argmin w(c, n) + d(n))."""
+    """Next hop of a shortest path to the goal node: one single-source Dijkstra from the goal per episode
+    over the symmetric graph (d(n) = distance n → goal; next = argmin w(c, n) + d(n)), searched again
+    only when the banned set changes, then without the banned nodes."""
 
     def __init__(self, graph: GraphView, name: str, weight: str = "metric", lookahead: int = 1, **sep):
         super().__init__(graph, lookahead, **sep)
@@ -218,17 +226,28 @@ class ShortestPathPlanner(Planner):
             raise PlannerError(f"dijkstra weight must be 'hops', 'metric' or 'value', got {weight!r}")
         self.W = W.tocsr()
         self.dist = None
+        self._planned_bans: frozenset | None = None
+        self.searches = 0
 
     def begin(self, goal_node, goal_feature=None):
         super().begin(goal_node)
-        self.dist = None
+        self.dist, self._planned_bans, self.searches = None, None, 0
 
     def plan(self) -> np.ndarray:
-        """Distances of every node to the goal node (one full Dijkstra)."""
-        return _csgraph_dijkstra(self.W, directed=True, indices=self.goal_node)
+        """Distances of every node to the goal node (one full Dijkstra), banned nodes left out."""
+        W = self.W
+        if self.banned:
+            keep = np.ones(W.shape[0])
+            keep[[b for b in self.banned if b != self.goal_node]] = 0.0
+            W = W.multiply(keep[None, :]).tocsr()  # no edge into a banned node: it is neither hop nor way
+            W.eliminate_zeros()
+        self.searches += 1
+        return _csgraph_dijkstra(W, directed=True, indices=self.goal_node)
 
     def next(self, current):
-        self.dist = self.plan()  # re-plan: the timed cost of a graph-search decision
+        bans = frozenset(self.banned)
+        if self.dist is None or bans != self._planned_bans:
+            self.dist, self._planned_bans = self.plan(), bans
         return super().next(current)
 
     def _step(self, node):
@@ -242,7 +261,7 @@ class ShortestPathPlanner(Planner):
             tot = np.where(keep, tot, np.inf)
         j = int(np.argmin(tot))
         if not np.isfinite(tot[j]):
-            return GOAL  # the goal is in another component: head straight for it
+            return GOAL  # the goal is in another component (or behind bans): head straight for it
         return int(nb[j])
 
 
@@ -279,14 +298,18 @@ def state_separation(env, graph: GraphView):
 
 def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, lookahead: int = 1,
                  interp_step: float = 1.0, dijkstra_weight: str = "metric", seed: int = 0,
-                 min_separation: float = 0.9, max_hops: int = 8, env=None) -> Planner:
-    """Build planner `name` from RunModels (`eval.models`) and/or the ground-truth graph.
+                 min_separation: float = 0.9, max_hops: int = 8, env=None, representation=None,
+                 label: str | None = None) -> Planner:
+    """Build planner `name` (greedy, interp, dijkstra, oracle, random) on the run's graph (RunModels,
+    `eval.models`) or the ground-truth graph. greedy and interp plan with `representation`
+    (an `eval.models.LoadedRepresentation`: node latents and a distance).
 
     min_separation: waypoints are chained until this far from the current node, in units of a typical
     one-step move on the graph (the median local metric f, or the median state distance, over the graph's
     consecutive-frame edges)."""
     if name not in PLANNERS:
         raise PlannerError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    label = label or name
     gt = name == "oracle" or (name == "random" and models is None)
     if gt:
         if oracle_graph is None:
@@ -294,31 +317,25 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
         sep = {"separation": state_separation(env, oracle_graph) if env is not None else None,
                "min_separation": min_separation * getattr(oracle_graph, "step_scale", 0.0), "max_hops": max_hops}
         if name == "oracle":
-            return ShortestPathPlanner(oracle_graph, "oracle", weight="value", lookahead=lookahead, **sep)
+            return ShortestPathPlanner(oracle_graph, label, weight="value", lookahead=lookahead, **sep)
         return RandomPlanner(oracle_graph, seed, **sep)
     if models is None:
-        raise PlannerError(f"planner {name!r} needs a plan2vec run folder (--run)")
+        raise PlannerError(f"planner {name!r} needs a run folder with the local-metric graph (--run)")
     scale = models.step_scale if models.step_scale is not None else models.neighbour_threshold
     sep = {"separation": learned_separation(models), "min_separation": min_separation * scale, "max_hops": max_hops}
     if name == "random":
         return RandomPlanner(models.graph, seed, **sep)
     if name == "dijkstra":
-        return ShortestPathPlanner(models.graph, "dijkstra", weight=dijkstra_weight, lookahead=lookahead, **sep)
-    if name in ("plan2vec-greedy", "plan2vec-interp"):
-        if models.node_latents is None or models.global_embed is None:
-            raise PlannerError(f"{name} needs global_metric.pt and node_latents.npy in {models.run_dir}")
-        if name == "plan2vec-greedy":
-            return GreedyPlanner(models.graph, models.node_latents, name, lookahead, **sep)
-        return InterpPlanner(models.graph, models.node_latents, step=interp_step, seed=seed, **sep)
-    if models.vae_node_latents is None or models.vae_encode is None:
-        raise PlannerError(f"the vae planner needs vae.pt in {models.run_dir}")
-    return GreedyPlanner(models.graph, models.vae_node_latents, "vae", lookahead, **sep)
-
-
-def goal_feature(name: str, models, goal_obs: np.ndarray) -> np.ndarray | None:
-    """What a planner compares nodes with: φ(goal image) for plan2vec, the VAE mean for vae."""
-    if name in ("plan2vec-greedy", "plan2vec-interp"):
-        return models.global_embed(goal_obs)[0]
-    if name == "vae":
-        return models.vae_encode(goal_obs)[0]
-    return None
+        return ShortestPathPlanner(models.graph, label, weight=dijkstra_weight, lookahead=lookahead, **sep)
+    if representation is None:
+        raise PlannerError(f"planner {name!r} needs a representation ('<representation>/{name}')")
+    if representation.node_latents.shape[0] != models.graph.n_nodes:
+        raise PlannerError(f"representation {representation.name!r}: {representation.node_latents.shape[0]} node "
+                           f"latents for {models.graph.n_nodes} graph nodes")
+    if name == "greedy":
+        return GreedyPlanner(models.graph, representation.node_latents, label, lookahead,
+                             distance=representation.planning_distance(), **sep)
+    if not representation.straight_lines:
+        raise PlannerError(f"representation {representation.name!r} says straight lines in its latent space mean "
+                           "nothing (straight_lines = False): the interp planner does not apply")
+    return InterpPlanner(models.graph, representation.node_latents, step=interp_step, seed=seed, name=label, **sep)

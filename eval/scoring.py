@@ -4,9 +4,12 @@
 An episode stops at its first success (success "at any step") or when the budget is spent.
 - success: env `info["success"]` (point mass: ‖position − goal‖ < 0.04; rope: mirror mean keypoint
   distance < env.success_threshold) at any decision step, including the start.
-- SPL (Anderson et al. 2018): S · ℓ / max(ℓ, p), ℓ = the episode's optimal length, p = the path
-  actually travelled. Point mass: ℓ = geodesic start→goal, p = Σ ‖Δ position‖ over decision steps
-  (both in metres). Rope: ℓ = the goal's number of moves, p = decision steps taken.
+- SPL (Anderson et al. 2018): S · ℓ / max(ℓ, p), ℓ = the optimal length of reaching the success region,
+  p = the path actually travelled. Tasks whose path cost is 'position' (point mass): ℓ = geodesic
+  start→goal minus the success radius (the region is reached that much earlier), floored at a quarter
+  radius; p = Σ ‖Δ position‖ over decision steps (both in metres). Tasks whose path cost is 'step' (rope):
+  ℓ = the goal's number of moves, p = decision steps taken. The path cost is the task's trait
+  (`sim.traits(task).path_cost`).
 - steps: decision steps taken (to the first success, or the budget).
 - final distance: env state distance at the end; improvement: (d_start − d_end) / d_start.
 """
@@ -17,11 +20,29 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-def path_increment(task: str, prev_state: np.ndarray, state: np.ndarray) -> float:
-    """Path length of one decision step: point mass — position displacement (m); others — 1 step."""
-    if task.startswith("pointmass-"):
-        return float(np.linalg.norm(np.asarray(state)[:2] - np.asarray(prev_state)[:2]))
-    return 1.0
+SCORING_VERSION = 2  # 2: SPL's optimal length is that of reaching the success region (1: the goal centre)
+SPL_FLOOR = 0.25  # of the success radius: the shortest optimal length SPL divides by
+
+
+def path_increment_for(task: str):
+    """The task's path length of one decision step, (prev_state, state) -> float: 'position' — the
+    displacement of state[:position_dims]; 'step' — 1 per decision."""
+    import sim
+    t = sim.traits(task)
+    if t.path_cost == "position":
+        d = int(t.position_dims)
+        return lambda prev, cur: float(np.linalg.norm(np.asarray(cur)[:d] - np.asarray(prev)[:d]))
+    if t.path_cost == "step":
+        return lambda prev, cur: 1.0
+    raise ValueError(f"task {task!r}: unknown path cost {t.path_cost!r} (its traits say how SPL counts a step)")
+
+
+def spl_optimal(task: str, optimal: float, success_threshold: float) -> float:
+    """Optimal length of reaching the success region (see the module docstring)."""
+    import sim
+    if sim.traits(task).path_cost == "position":
+        return max(float(optimal) - float(success_threshold), SPL_FLOOR * float(success_threshold))
+    return float(optimal)
 
 
 @dataclass
@@ -33,6 +54,10 @@ class EpisodeTracker:
     budget: int
     start_state: np.ndarray
     start_distance: float
+    path_increment: object = None
+    """(prev_state, state) -> path length of a decision step (default: the task's, path_increment_for)"""
+    spl_optimal: float | None = None
+    """optimal length SPL compares with (default: spl_optimal of the task at its success threshold)"""
     success: bool = False
     steps: int = 0
     path_length: float = 0.0
@@ -44,6 +69,11 @@ class EpisodeTracker:
     servo_s: list = field(default_factory=list)
 
     def __post_init__(self):
+        if self.path_increment is None:
+            self.path_increment = path_increment_for(self.task)
+        if self.spl_optimal is None:
+            env_cls_threshold = _success_threshold(self.task)
+            self.spl_optimal = spl_optimal(self.task, self.optimal, env_cls_threshold)
         self._prev = np.asarray(self.start_state, dtype=np.float64).copy()
         self.final_distance = self.min_distance = float(self.start_distance)
 
@@ -53,7 +83,7 @@ class EpisodeTracker:
     def step(self, info: dict) -> None:
         s = np.asarray(info["state"], dtype=np.float64)
         self.steps += 1
-        self.path_length += path_increment(self.task, self._prev, s)
+        self.path_length += self.path_increment(self._prev, s)
         self._prev = s.copy()
         self.final_distance = float(info["distance"])
         self.min_distance = min(self.min_distance, self.final_distance)
@@ -65,14 +95,15 @@ class EpisodeTracker:
         return self.success or self.steps >= self.budget or self.invalid
 
     def record(self) -> dict:
-        p = self.path_length
-        spl = float(self.success) * self.optimal / max(self.optimal, p) if self.optimal > 0 else float(self.success)
+        p, ell = self.path_length, self.spl_optimal
+        spl = float(self.success) * ell / max(ell, p) if ell > 0 else float(self.success)
         d0 = self.start_distance
         times = lambda v: {"mean": float(np.mean(v)) * 1e3 if v else float("nan"),
                            "median": float(np.median(v)) * 1e3 if v else float("nan"),
                            "max": float(np.max(v)) * 1e3 if v else float("nan")}
         return {"success": bool(self.success), "spl": float(spl), "steps": int(self.steps),
-                "path_length": float(p), "optimal": float(self.optimal), "budget": int(self.budget),
+                "path_length": float(p), "optimal": float(self.optimal), "spl_optimal": float(ell),
+                "budget": int(self.budget), "plan_ms_episode": float(np.sum(self.plan_s)) * 1e3,
                 "start_distance": float(d0), "final_distance": float(self.final_distance),
                 "min_distance": float(self.min_distance),
                 "improvement": float((d0 - self.final_distance) / d0) if d0 > 0 else 0.0,
@@ -82,8 +113,22 @@ class EpisodeTracker:
                 "plan_ms_all": [round(t * 1e3, 4) for t in self.plan_s]}
 
 
+_THRESHOLDS: dict[str, float] = {}
+
+
+def _success_threshold(task: str) -> float:
+    """The task's success threshold (built once per task id and remembered)."""
+    if task not in _THRESHOLDS:
+        import sim
+        env = sim.make(task)
+        _THRESHOLDS[task] = float(env.success_threshold)
+        env.close()
+    return _THRESHOLDS[task]
+
+
 # ---- summaries ------------------------------------------------------------------------------
-METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "localise_ms")
+METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
+           "localise_ms")
 
 
 def episode_metric(rec: dict, metric: str) -> float:
@@ -94,6 +139,8 @@ def episode_metric(rec: dict, metric: str) -> float:
         return float(rec["steps"]) if rec["success"] else float("nan")
     if metric in ("plan_ms", "localise_ms"):
         return float(rec[metric]["mean"])
+    if metric == "plan_ms_episode" and metric not in rec:
+        return float(np.sum(rec.get("plan_ms_all", [])))
     return float(rec[metric])
 
 
@@ -115,34 +162,40 @@ def bootstrap_ci(groups, n_boot: int = 2000, alpha: float = 0.05, seed: int = 0,
                  hierarchical: bool = True) -> tuple[float, float, float]:
     """Mean and percentile bootstrap (1 − alpha) interval of per-episode values grouped by seed.
 
-    groups: a list of 1-D arrays, one per training seed (NaNs are dropped: e.g. steps of failures).
-    hierarchical=True resamples seeds with replacement, then episodes within each drawn seed, so the
-    interval carries both training-seed and episode variance; the statistic of one resample is the mean
-    of the pooled drawn episodes. hierarchical=False pools all episodes and resamples them.
-    Returns (point estimate = pooled mean, low, high); NaNs when there is no value.
+    groups: one entry per seed, each a {episode id: value} dict or a 1-D array (index = episode id).
+    Every seed plays the same episodes, so hierarchical=True resamples seeds with replacement and then
+    episode ids *jointly*: one draw of episode ids per replicate, shared by all drawn seeds (resampling
+    episodes independently within each seed would treat the same episode in three seeds as three
+    independent episodes and shrink the interval by about √seeds). NaNs (e.g. steps of failures) are
+    left out of a replicate's mean. The statistic of a replicate is the mean over the drawn (seed, episode)
+    cells. hierarchical=False pools every value and resamples them independently.
+    Returns (point estimate = mean over every finite cell, low, high); NaNs when there is no value.
     """
-    groups = [np.asarray(g, dtype=np.float64) for g in groups]
-    groups = [g[np.isfinite(g)] for g in groups]
-    groups = [g for g in groups if g.size]
-    if not groups:
+    dicts = [g if isinstance(g, dict) else dict(enumerate(np.asarray(g, dtype=np.float64).tolist())) for g in groups]
+    dicts = [d for d in dicts if any(np.isfinite(v) for v in d.values())]
+    if not dicts:
         return float("nan"), float("nan"), float("nan")
-    pooled = np.concatenate(groups)
-    point = float(pooled.mean())
+    ids = sorted(set().union(*[d.keys() for d in dicts]))
+    V = np.array([[d.get(i, np.nan) for i in ids] for d in dicts], dtype=np.float64)  # (seeds, episodes)
+    M = np.isfinite(V)
+    V0 = np.where(M, V, 0.0)
+    point = float(V0.sum() / M.sum())
     rng = np.random.default_rng(seed)
-    if not hierarchical or len(groups) == 1:
+    S, E = V.shape
+    if not hierarchical:
+        pooled = V[M]
         idx = rng.integers(0, pooled.size, size=(n_boot, pooled.size))
         stats = pooled[idx].mean(1)
     else:
-        sums = np.zeros(n_boot)
-        counts = np.zeros(n_boot)
-        picks = rng.integers(0, len(groups), size=(n_boot, len(groups)))
-        for j in range(len(groups)):  # draw j of every resample
-            for k, g in enumerate(groups):
-                rows = np.flatnonzero(picks[:, j] == k)
-                if rows.size:
-                    e = rng.integers(0, g.size, size=(rows.size, g.size))
-                    sums[rows] += g[e].sum(1)
-                    counts[rows] += g.size
-        stats = sums / counts
+        # counts of each seed and each episode id in every replicate; stat = Σ c_s w_e v_se / Σ c_s w_e m_se
+        cs = np.stack([np.bincount(r, minlength=S) for r in rng.integers(0, S, size=(n_boot, S))]).astype(np.float64) \
+            if S > 1 else np.ones((n_boot, 1))
+        we = np.stack([np.bincount(r, minlength=E) for r in rng.integers(0, E, size=(n_boot, E))]).astype(np.float64)
+        num = np.einsum("bs,se,be->b", cs, V0, we)
+        den = np.einsum("bs,se,be->b", cs, M.astype(np.float64), we)
+        ok = den > 0
+        stats = num[ok] / den[ok]
+        if not stats.size:
+            return point, float("nan"), float("nan")
     lo, hi = np.quantile(stats, [alpha / 2, 1 - alpha / 2])
     return point, float(lo), float(hi)

@@ -422,6 +422,7 @@ def train(cfg: TrainConfig) -> dict:
     from tqdm import tqdm
 
     from collect.dataset import open_dataset
+    from collect.provenance import code_version
     from plan2vec.evaluate import EVAL_SEED, heldout_pairs, validation_nodes
 
     t_start = time.time()
@@ -445,7 +446,8 @@ def train(cfg: TrainConfig) -> dict:
     _atomic_json(out / "config.json", {"config": asdict(cfg), "data": str(cfg.data), "data_meta": ds.meta,
                                       "seeds": {"train": cfg.seed, "local_metric": getattr(cfg.local_metric, "seed", None),
                                                 "eval": EVAL_SEED},
-                                      "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:])})
+                                      "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+                                      "code_version": code_version(), "torch_threads": torch.get_num_threads()})
     lm, t_lm = _stage_local_metric(cfg, ds, log)
     graph, t_graph = _stage_graph(cfg, ds, lm, log)
     frames = np.asarray(graph.frames)
@@ -515,7 +517,12 @@ def train(cfg: TrainConfig) -> dict:
     save_checkpoint()
     tb.add(final_row)
     tb.close()
-    state_xy = ds.states[frames][:, :2] if ds.task.startswith("pointmass") else ds.states[frames]
+    import sim
+    try:
+        pos_dims = sim.traits(ds.task).position_dims
+    except sim.UnknownTaskError:  # an imported data set of a task this project does not simulate
+        pos_dims = 0
+    state_xy = ds.states[frames][:, :pos_dims] if pos_dims else ds.states[frames]
 
     summary = {
         "task": ds.task, "data": str(cfg.data), "n_frames": len(ds), "n_nodes": int(len(frames)),

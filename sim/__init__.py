@@ -7,6 +7,14 @@ import os
 # headless rendering (Mesa EGL) unless the user chose; must precede the first `import mujoco`
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sim.registry import UnknownTaskError, make, register, task_ids, task_info
+from sim.registry import (MANIPULATION, NAVIGATION, TaskTraits, UnknownTaskError, make, register, task_ids, task_info,
+                          traits, unregister)
 
-__all__ = ["UnknownTaskError", "make", "register", "task_ids", "task_info"]
+__all__ = ["MANIPULATION", "NAVIGATION", "TaskTraits", "UnknownTaskError", "make", "register", "task_ids",
+           "task_info", "traits", "unregister"]
+
+try:  # gymnasium ids plan2vec/<task>-v1 for every task (sim/gym_env.py); sim itself works without gymnasium
+    from sim import gym_env as _gym_env  # noqa: E402,F401
+except ModuleNotFoundError as _e:
+    if _e.name != "gymnasium":
+        raise

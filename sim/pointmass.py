@@ -24,7 +24,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from sim.base import Env
-from sim.registry import register
+from sim.registry import NAVIGATION, register
 
 ARENA = 0.29  # slide-joint range of the suite: the mass centre stays in [-ARENA, ARENA]^2
 RADIUS = 0.02  # collision/visual radius of the mass (suite: 0.01, 2 px at 64x64; 0.02 reads as 4 px)
@@ -279,4 +279,4 @@ class PointMassEnv(Env):
 for _layout, _desc in (("open", "open square arena"), ("cmaze", "C-maze: one wall from the left edge through the centre"),
                        ("ring", "central block: paths go round it"), ("fourrooms", "four rooms joined by narrow doorways")):
     register(f"pointmass-{_layout}", (lambda l: (lambda **kw: PointMassEnv(l, **kw)))(_layout), _desc,
-             tags=("pointmass", "dm_control"))
+             tags=("pointmass", "dm_control"), traits=NAVIGATION)

@@ -10,11 +10,42 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 # Modules whose import registers tasks. A new task is one file plus one line here.
-_MODULES = ("sim.pointmass", "sim.rope", "sim.rope_beads")
+_MODULES = ("sim.pointmass", "sim.rope", "sim.rope_beads", "sim.pointmaze")
 
 
 class UnknownTaskError(ValueError):
     """Raised for a task id that is not registered; the message lists the known ids."""
+
+
+@dataclass(frozen=True)
+class TaskTraits:
+    """What the rest of the pipeline asks of a task family (collect/, plan2vec/ and eval/ read these;
+    nothing outside sim/ branches on a task id)."""
+
+    family: str
+    """'navigation' (an agent at a position in free space: point mass) or 'manipulation' (rope)"""
+    collect_policy: str
+    """passive random policy of collect/policies.py: 'sticky-uniform' or 'rope-pick-place'"""
+    shard_frames: int
+    """frames per data-set shard (small where a frame is slow to make, so resume is fine-grained)"""
+    episodes: str
+    """evaluation-episode generator of eval/episodes.py: 'free-space' (start and goal uniform in free
+    space, geodesic apart) or 'pick-place-moves' (goal = start after random moves)"""
+    path_cost: str
+    """SPL path length per decision step: 'position' (‖Δ position‖, metres) or 'step' (1 per decision)"""
+    inverse_model: str
+    """default architecture of the learned servo: 'regress' (CNN → action) or 'heatmap' (pick/place maps)"""
+    position_dims: int = 0
+    """state[:position_dims] is the agent's position (navigation); 0 where there is no single position"""
+    mirror_symmetric: bool = False
+    """the state is a keypoint chain without head or tail (its reverse is the same state)"""
+
+
+NAVIGATION = TaskTraits(family="navigation", collect_policy="sticky-uniform", shard_frames=1000,
+                        episodes="free-space", path_cost="position", inverse_model="regress", position_dims=2)
+MANIPULATION = TaskTraits(family="manipulation", collect_policy="rope-pick-place", shard_frames=100,
+                          episodes="pick-place-moves", path_cost="step", inverse_model="heatmap",
+                          mirror_symmetric=True)
 
 
 @dataclass(frozen=True)
@@ -23,16 +54,32 @@ class TaskInfo:
     factory: Callable[..., Any]
     description: str
     tags: tuple[str, ...] = field(default_factory=tuple)
+    traits: TaskTraits = NAVIGATION
 
 
 _REGISTRY: dict[str, TaskInfo] = {}
 _loaded = False
 
 
-def register(task_id: str, factory: Callable[..., Any], description: str, tags=()) -> None:
+def register(task_id: str, factory: Callable[..., Any], description: str, tags=(),
+             traits: TaskTraits | None = None) -> None:
+    """Register `factory(**kwargs) -> Env` under `task_id`; `traits` say how the pipeline treats it."""
     if task_id in _REGISTRY and _REGISTRY[task_id].factory is not factory:
         raise ValueError(f"task id {task_id!r} is registered twice")
-    _REGISTRY[task_id] = TaskInfo(task_id, factory, description, tuple(tags))
+    if traits is None:
+        raise ValueError(f"task {task_id!r}: register it with traits (sim.registry.NAVIGATION, MANIPULATION "
+                         "or a TaskTraits of its own)")
+    _REGISTRY[task_id] = TaskInfo(task_id, factory, description, tuple(tags), traits)
+
+
+def unregister(task_id: str) -> None:
+    """Remove a task (tests that register a temporary one)."""
+    _REGISTRY.pop(task_id, None)
+
+
+def traits(task_id: str) -> TaskTraits:
+    """The traits of a registered task (raises UnknownTaskError for an unknown id)."""
+    return task_info(task_id).traits
 
 
 def _load_all() -> None:
@@ -61,5 +108,8 @@ def task_info(task_id: str) -> TaskInfo:
 
 
 def make(task_id: str, **kwargs):
-    """Build the task `task_id`; keyword arguments go to its factory (e.g. `image_size`)."""
-    return task_info(task_id).factory(**kwargs)
+    """Build the task `task_id`; keyword arguments go to its factory (e.g. `image_size`). The env's
+    `task_id` is the registered id (one factory may serve several ids)."""
+    env = task_info(task_id).factory(**kwargs)
+    env.task_id = task_id
+    return env

@@ -23,7 +23,7 @@ import trimesh
 from pybullet_utils.bullet_client import BulletClient
 
 from sim.base import Env
-from sim.registry import register
+from sim.registry import MANIPULATION, register
 
 SPEC_VERSION = 1  # bump when a change to physics or reset makes old specs replay differently
 
@@ -507,4 +507,4 @@ def make_rope(**kwargs) -> RopeEnv:
 
 
 register("rope", make_rope, "PyBullet mass-spring soft-body rope on a table, pick-and-place, 64x64 top-down",
-         tags=("pybullet", "soft-body", "rope", "pick-and-place"))
+         tags=("pybullet", "soft-body", "rope", "pick-and-place"), traits=MANIPULATION)

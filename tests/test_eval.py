@@ -18,7 +18,7 @@ from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
 from eval import episodes as E
 from eval.closed_loop import ClosedLoopConfig, evaluate
-from eval.models import GraphView, RunModels, faiss_search
+from eval.models import GraphView, LoadedRepresentation, RunModels, faiss_search
 from eval.oracle_graph import ground_truth_graph
 from eval.planners import GOAL, GreedyPlanner, InterpPlanner, RandomPlanner, ShortestPathPlanner
 from eval.scoring import EpisodeTracker, bootstrap_ci
@@ -79,7 +79,8 @@ def test_tracker_spl_steps_and_improvement():
     r = tr.record()
     assert r["success"] and tr.done and r["steps"] == 4
     assert r["path_length"] == pytest.approx(0.28)
-    assert r["spl"] == pytest.approx(0.2 / 0.28)
+    # SPL's optimal length is that of reaching the 0.04 success disc: 0.2 − 0.04
+    assert r["spl_optimal"] == pytest.approx(0.16) and r["spl"] == pytest.approx(0.16 / 0.28)
     assert r["improvement"] == pytest.approx((0.3 - 0.02) / 0.3)
     # a failure has SPL 0, and a path shorter than optimal caps SPL at 1
     f = EpisodeTracker(task="rope", optimal=3, budget=2, start_state=np.zeros(4), start_distance=0.1)
@@ -91,12 +92,13 @@ def test_tracker_spl_steps_and_improvement():
 
 
 def _naive_hierarchical(groups, n_boot, seed):
+    """Seeds drawn with replacement, then one draw of episode ids shared by every drawn seed."""
     rng = np.random.default_rng(seed)
     stats = []
     for _ in range(n_boot):
         picks = rng.integers(0, len(groups), len(groups))
-        vals = np.concatenate([rng.choice(groups[k], size=len(groups[k])) for k in picks])
-        stats.append(vals.mean())
+        e = rng.integers(0, len(groups[0]), len(groups[0]))
+        stats.append(np.concatenate([groups[k][e] for k in picks]).mean())
     return np.quantile(stats, [0.025, 0.975])
 
 
@@ -107,6 +109,13 @@ def test_bootstrap_matches_direct_computation():
     assert mean == pytest.approx(np.concatenate(groups).mean())
     dlo, dhi = _naive_hierarchical(groups, 4000, 123)
     assert abs(lo - dlo) < 0.025 and abs(hi - dhi) < 0.025
+    # three identical seeds carry no more information than one: the interval does not shrink
+    one = bootstrap_ci([groups[0]], n_boot=4000, seed=0)
+    three = bootstrap_ci([groups[0]] * 3, n_boot=4000, seed=0)
+    assert three[2] - three[1] == pytest.approx(one[2] - one[1], abs=0.01)
+    # episodes are matched by id across seeds: {id: value} dicts in any order give the same interval
+    as_dicts = [dict(reversed(list(enumerate(g.astype(float))))) for g in groups]
+    assert bootstrap_ci(as_dicts, n_boot=4000, seed=0) == pytest.approx((mean, lo, hi))
     # pooled (non-hierarchical) bootstrap of a proportion ≈ the normal interval p ± 1.96 sqrt(p(1-p)/n)
     x = rng.random(400) < 0.7
     m, lo, hi = bootstrap_ci([x], n_boot=4000, seed=0, hierarchical=False)
@@ -247,8 +256,8 @@ def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):
     res = tmp_path / "results"
     out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
                     "--data", str(open_ds.root), "--results", str(res), "--gifs", "1", "--no-progress"])
-    recs = {m: [json.loads(l) for l in (res / "pointmass-open" / f"{m}--oracle--seed0.jsonl").read_text().splitlines()]
-            for m in ("oracle", "random")}
+    files = {m: next((res / "pointmass-open").glob(f"{m}--oracle--*.jsonl")) for m in ("oracle", "random")}
+    recs = {m: [json.loads(l) for l in p.read_text().splitlines()] for m, p in files.items()}
     assert len(recs["oracle"]) == 100
     so = np.mean([r["success"] for r in recs["oracle"]])
     sr = np.mean([r["success"] for r in recs["random"]])
@@ -260,9 +269,9 @@ def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):
     assert all(r["steps"] <= 100 and (r["final_distance"] < 0.04) == r["success"] for r in o)
     assert all(r["goal_image_match"] for r in o)
     assert all(len(r["plan_ms_all"]) == r["steps"] for r in o)
-    summary = json.loads((res / "pointmass-open" / "oracle--oracle--seed0.summary.json").read_text())
+    summary = json.loads((files["oracle"].parent / (files["oracle"].stem + ".summary.json")).read_text())
     assert summary["success"] == pytest.approx(so) and summary["config"]["methods"] == ["oracle", "random"]
-    assert (res / "pointmass-open" / "gifs" / "oracle--oracle--seed0--ep0.gif").stat().st_size > 1000
+    assert (res / "pointmass-open" / "gifs" / f"{files['oracle'].stem}--ep0.gif").stat().st_size > 1000
     assert "| oracle | oracle |" in out.stdout
     # a second call reuses the complete result files
     again = _run_cli(["--methods", "oracle", "--servos", "oracle", "--references", "--no-prepare",
@@ -294,10 +303,11 @@ def fake_run(env, ds, scale=0.02):
     f = np.linalg.norm(emb[coo.row] - emb[coo.col], axis=1) + 1e-6
     graph = GraphView(adj=sp.csr_matrix((f, (coo.row, coo.col)), shape=gt.adj.shape), frames=frames, embeddings=emb)
     enc = lambda obs: _centroid_positions(env, obs) / scale
+    reps = {n: LoadedRepresentation(n, emb, enc, identity={"name": n, "source": "test", "config_hash": "fake",
+                                                           "files_hash": "fake"}) for n in ("plan2vec", "vae")}
     return RunModels(graph=graph, local_encode=enc, local_score=lambda a, b: np.linalg.norm(a - b, axis=1),
-                     neighbour_threshold=1.5, search=faiss_search(emb), node_latents=emb, global_embed=enc,
-                     vae_encode=enc, vae_node_latents=emb, variant={"reward": "binary", "seed": 0},
-                     step_scale=gt.step_scale / scale)
+                     neighbour_threshold=1.5, search=faiss_search(emb), reps=reps,
+                     variant={"reward": "binary", "seed": 0}, step_scale=gt.step_scale / scale)
 
 
 def test_centroid_fixture_reads_positions(open_ds):
@@ -310,16 +320,22 @@ def test_centroid_fixture_reads_positions(open_ds):
 def test_learned_planners_with_fake_run_and_oracle_servo(open_ds, tmp_path):
     env = sim.make("pointmass-open")
     models = fake_run(env, open_ds)
-    cfg = ClosedLoopConfig(methods=("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae"), servos=("oracle",),
+    cfg = ClosedLoopConfig(methods=("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy"), servos=("oracle",),
                            references=(), episodes=25, results=tmp_path, gifs=0, progress=False, name="fake")
     out = {s["method"]: s for s in evaluate(cfg, open_ds.root, None, None, models=models)}
-    for m in ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae"):
+    for m in ("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy"):
         assert out[m]["success"] >= 0.9, (m, out[m]["success"])
         assert out[m]["records"][0]["graph"] == "local-metric"
         assert np.mean([r["stuck_detections"] for r in out[m]["records"]]) < 1  # the open room: rarely stuck
-    # greedy costs the degree per decision, Dijkstra a whole search
-    assert out["plan2vec-greedy"]["plan_ms_per_decision_median"] < out["dijkstra"]["plan_ms_per_decision_median"]
-    assert (tmp_path / "pointmass-open" / "dijkstra--oracle--fake.jsonl").exists()
+    # dijkstra searches once per episode (again only when bans change): at most 1 + detections searches
+    for r in out["dijkstra"]["records"]:
+        assert 1 <= r["searches"] <= 1 + r["stuck_detections"]
+    # the files are named by the hash of each result's identity; the record says what it is
+    files = sorted((tmp_path / "pointmass-open").glob("dijkstra--oracle--*.jsonl"))
+    assert len(files) == 1
+    rec = json.loads(files[0].read_text().splitlines()[0])
+    assert rec["identity"]["method"] == "dijkstra" and rec["identity"]["servo"]["name"] == "oracle"
+    assert files[0].stem.endswith(rec["result_key"])
 
 
 # ---- rope (PyBullet) -----------------------------------------------------------------------
@@ -352,7 +368,7 @@ def test_rope_episodes_and_closed_loop_through_the_task_api(tmp_path):
             assert np.isfinite(r["improvement"]) and r["path_length"] == r["steps"]
     # the oracle controller toward the waypoints' states brings the rope closer to its goal
     assert np.mean([r["improvement"] for r in out["oracle"]["records"]]) > 0.2
-    assert (tmp_path / "res" / "rope" / "gifs" / "oracle--oracle--seed0--ep0.gif").exists()
+    assert list((tmp_path / "res" / "rope" / "gifs").glob("oracle--oracle--*--ep0.gif"))
 
 
 # ---- end to end through the CLI -------------------------------------------------------------
@@ -360,44 +376,30 @@ def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
     """Collect, train (tiny budgets), train the inverse model, evaluate every method: the files and
     fields the leaderboard needs exist, every record names its servo, timings are recorded."""
     res = tmp_path / "results"
-    out = _run_cli(["--data", str(tmp_path / "data"), "--frames", "1500", "--run", str(tmp_path / "run"),
-                    "--train-args=--local-metric.steps 60 --vi.updates 50 --no-figures", "--vae-args=--steps 20",
+    out = _run_cli(["--data", str(tmp_path / "data"), "--collect-missing", "--frames", "1500",
+                    "--run", str(tmp_path / "run"),
+                    "--train-args=--local-metric.steps 60 --vi.updates 50 --no-figures", "--rep-args", "vae=--steps 20",
                     "--inverse.steps", "40", "--episodes", "2", "--gifs", "1", "--results", str(res), "--no-progress"],
                    timeout=1200)
-    for f in ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy", "vae.pt", "inverse_model.pt"):
+    for f in ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy", "inverse_model.pt"):
         assert (tmp_path / "run" / f).exists(), f
+    vae_dirs = list((tmp_path / "run" / "reps").glob("vae-*-s0"))
+    assert len(vae_dirs) == 1 and (vae_dirs[0] / "vae.pt").exists() and (vae_dirs[0] / "representation.json").exists()
     task = res / "pointmass-open"
-    for m in ("plan2vec-greedy", "plan2vec-interp", "dijkstra", "vae", "oracle", "random"):
-        recs = [json.loads(l) for l in (task / f"{m}--learned--seed0.jsonl").read_text().splitlines()]
+    by_method = {}
+    for p in task.glob("*.jsonl"):
+        recs = [json.loads(l) for l in p.read_text().splitlines()]
+        by_method[(recs[0]["method"], recs[0]["servo"])] = recs
+    for m in ("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy", "oracle", "random"):
+        recs = by_method[(m, "learned")]
         assert len(recs) == 2 and all(r["servo"] == "learned" and r["method"] == m for r in recs)
         assert all(len(r["plan_ms_all"]) == r["decisions"] == r["steps"] for r in recs)
-        assert all(r["data_frames"] == 1500 and r["code_version"] for r in recs)
+        assert all(r["data_frames"] == 1500 and r["code"]["eval"] for r in recs)
         assert recs[0]["graph"] == ("ground-truth" if m == "oracle" else "local-metric")
-    assert (task / "oracle--oracle--seed0.jsonl").exists()
-    assert (task / "gifs" / "plan2vec-greedy--learned--seed0--ep0.gif").exists()
+        assert recs[0]["seeds"]["data"] == 0 and recs[0]["seeds"]["local_metric"] == 0
+    assert ("oracle", "oracle") in by_method
+    assert by_method[("vae/greedy", "learned")][0]["train_seconds"] > 0
+    assert list((task / "gifs").glob("plan2vec-greedy--learned--*--ep0.gif"))
     timing = json.loads((task / "closed_loop--seed0.timing.json").read_text())
-    assert {"collect", "train", "vae", "inverse_model", "evaluate"} <= set(timing["seconds"])
-    assert "| plan2vec-greedy | learned |" in out.stdout
-
-
-def test_learned_servo_results_are_not_reused_with_another_inverse_model(tmp_path):
-    """A result file is reused only when made with the same inverse model file (content hash): a
-    retrained servo must re-run its episodes, not inherit the old numbers."""
-    from eval.closed_loop import _complete, file_sha
-    from eval.common import write_jsonl
-
-    class Episodes:
-        def fingerprint(self):
-            return "fp"
-
-    inv = tmp_path / "inverse_model.pt"
-    inv.write_bytes(b"model one")
-    sha = file_sha(inv)
-    path = tmp_path / "plan2vec-greedy--learned--seed0.jsonl"
-    write_jsonl(path, [{"episodes_fingerprint": "fp", "agent_key": "k", "inverse_model_sha": sha}] * 3)
-    assert _complete(path, Episodes(), 3, "k", sha) is not None
-    inv.write_bytes(b"model two")
-    assert _complete(path, Episodes(), 3, "k", file_sha(inv)) is None
-    assert _complete(path, Episodes(), 3, "k", None) is not None  # the oracle servo uses no model
-    write_jsonl(path, [{"episodes_fingerprint": "fp", "agent_key": "k"}] * 3)  # unrecorded model
-    assert _complete(path, Episodes(), 3, "k", sha) is None
+    assert {"collect", "train", "rep:vae", "inverse_model", "evaluate"} <= set(timing["seconds"])
+    assert "| plan2vec/greedy | learned |" in out.stdout
