@@ -6,9 +6,9 @@
 Reads the per-episode result files (the same aggregation as eval/leaderboard.py: mean and 95 %
 hierarchical bootstrap interval over seeds × episodes) and prints, per task, the success of every
 method with the chosen servo, then each target with its measured value and whether it is met:
-- pointmass-open ≥ 97 % (plan2vec-greedy), each maze ≥ 90 %;
-- plan2vec-greedy ahead of vae by ≥ 20 points on the mazes;
-- plan2vec-greedy within 5 points of dijkstra on the same graph;
+- pointmass-open ≥ 97 % (plan2vec/greedy), each maze ≥ 90 %;
+- plan2vec/greedy ahead of vae/greedy by ≥ 20 points on the mazes;
+- plan2vec/greedy within 5 points of dijkstra on the same graph;
 - rope ≥ 60 % (an aim), with its normalised improvement.
 Rows with fewer than 3 seeds are flagged. Nothing is run here: run the grid with the leaderboard.
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from eval.leaderboard import METHOD_ORDER, aggregate  # noqa: E402
+from eval.leaderboard import aggregate, method_sort_key  # noqa: E402
 
 MAZES = ("pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms")
 
@@ -47,17 +47,22 @@ def targets(rows: dict[tuple[str, str], dict]) -> list[tuple[str, float | None, 
 
     out = []
     for task, need in [("pointmass-open", 97)] + [(m, 90) for m in MAZES] + [("rope", 60)]:
-        v = s(task, "plan2vec-greedy")
-        out.append((f"{task}: plan2vec-greedy ≥ {need} %", v, None if v is None else v >= need))
+        v = s(task, "plan2vec/greedy")
+        out.append((f"{task}: plan2vec/greedy ≥ {need} %", v, None if v is None else v >= need))
     for task in MAZES:
-        a, b = s(task, "plan2vec-greedy"), s(task, "vae")
+        a, b = s(task, "plan2vec/greedy"), s(task, "vae/greedy")
         d = None if a is None or b is None else a - b
-        out.append((f"{task}: plan2vec-greedy − vae ≥ 20 points", d, None if d is None else d >= 20))
+        out.append((f"{task}: plan2vec/greedy − vae/greedy ≥ 20 points", d, None if d is None else d >= 20))
     for task in ("pointmass-open",) + MAZES + ("rope",):
-        a, b = s(task, "plan2vec-greedy"), s(task, "dijkstra")
+        a, b = s(task, "plan2vec/greedy"), s(task, "dijkstra")
         d = None if a is None or b is None else a - b
-        out.append((f"{task}: plan2vec-greedy − dijkstra ≥ −5 points", d, None if d is None else d >= -5))
+        out.append((f"{task}: plan2vec/greedy − dijkstra ≥ −5 points", d, None if d is None else d >= -5))
     return out
+
+
+def _manipulation(task: str) -> bool:
+    import sim
+    return task in sim.task_ids() and sim.traits(task).family == "manipulation"
 
 
 def main(argv=None) -> int:
@@ -73,17 +78,17 @@ def main(argv=None) -> int:
     allrows = [r for r in rows_all if r["ablation"] == "default" and r["servo"] == cfg.servo]
     if not allrows:
         raise SystemExit(f"error: {cfg.results}: no default-row results with the {cfg.servo} servo")
-    rows = {(r["task"], r["method"]): r for r in allrows}
+    rows = {(r["task"], r["method"]): r for r in allrows if r["episode_set"] == "test"}
     print(f"success %, {cfg.servo} servo, mean [95 % CI] (seeds) — {cfg.results}")
     for task in sorted({t for t, _ in rows}):
         cells = []
-        for m in METHOD_ORDER:
+        for m in sorted({m for t, m in rows if t == task}, key=method_sort_key):
             r = rows.get((task, m))
             if r is None:
                 continue
             su = r["success"]
             flag = "" if r["n_seeds"] >= cfg.min_seeds else " !"
-            extra = f", impr {100 * r['improvement']['mean']:.0f}" if task.startswith("rope") else ""
+            extra = f", impr {100 * r['improvement']['mean']:.0f}" if _manipulation(task) else ""
             cells.append(f"{m} {100 * su['mean']:.0f} [{100 * su['lo']:.0f}, {100 * su['hi']:.0f}]"
                          f" ({r['n_seeds']}{flag}{extra})")
         print(f"  {task}: " + "; ".join(cells))

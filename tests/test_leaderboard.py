@@ -11,18 +11,29 @@ import pytest
 
 from eval.common import write_jsonl
 from eval import leaderboard as lb
-from eval.leaderboard import build, load_results, tag_of
+from eval.leaderboard import NoRecords, build, load_results
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _records(task, method, servo, name, seed, success, rng, frames=20000):
+def _records(task, method, servo, seed, success, rng, frames=20000, ablation="default", protocol_hash="p1",
+             config_hash="c1"):
+    """Records as eval/closed_loop.py writes them: the identity says what they are."""
+    rep, _, planner = method.rpartition("/")
+    ident = {"task": task, "method": method, "servo": {"name": servo, "model_sha": "m"},
+             "representation": {"name": rep, "config_hash": config_hash, "files_hash": f"f{seed}"} if rep else None,
+             "planner": {"name": planner, "settings": {}}, "protocol_hash": protocol_hash, "seed": seed,
+             "ablation": ablation}
+    key = f"{abs(hash(json.dumps(ident, sort_keys=True))):x}"
     out = []
     for i, s in enumerate(success):
         plan = list(np.round(rng.uniform(0.01, 0.03, 5), 4))
-        out.append({"task": task, "method": method, "servo": servo, "name": name, "seed": seed, "episode": i,
-                    "episodes_version": 1, "graph": "local-metric", "n_nodes": 18000, "data_frames": frames,
-                    "code_version": "abc1234", "variant": {"reward": "binary"},
+        out.append({"identity": ident, "result_key": key, "task": task, "method": method,
+                    "representation": rep or None, "planner": planner, "servo": servo, "seed": seed, "episode": i,
+                    "ablation": ablation, "protocol_hash": protocol_hash, "episodes_fingerprint": "e1",
+                    "episode_set": "test", "episodes_version": 1, "graph": "local-metric", "n_nodes": 18000,
+                    "data_frames": frames, "code": {"train": "t0", "eval": "abc1234"}, "code_version": "abc1234",
+                    "variant": {"reward": "binary"}, "train_seconds": 60.0 + seed,
                     "success": bool(s), "spl": float(s) * 0.8, "steps": 20 if s else 100,
                     "final_distance": 0.03 if s else 0.2, "improvement": 0.9 if s else 0.1,
                     "plan_ms": {"mean": float(np.mean(plan))}, "localise_ms": {"mean": 0.3}, "plan_ms_all": plan})
@@ -33,29 +44,33 @@ def _records(task, method, servo, name, seed, success, rng, frames=20000):
 def fixture_results(tmp_path):
     rng = np.random.default_rng(0)
     truth = {}
-    for method, p in (("plan2vec-greedy", 0.9), ("dijkstra", 0.95), ("random", 0.1)):
+    k = 0
+    for method, p in (("plan2vec/greedy", 0.9), ("dijkstra", 0.95), ("random", 0.1), ("outside-pca/greedy", 0.3)):
         per_seed = []
         for seed in (0, 1, 2):
             s = rng.random(40) < p
             per_seed.append(s)
-            write_jsonl(tmp_path / "res" / "pointmass-open" / f"{method}--learned--seed{seed}.jsonl",
-                        _records("pointmass-open", method, "learned", f"seed{seed}", seed, s, rng))
+            k += 1  # file names say nothing: the records do
+            write_jsonl(tmp_path / "res" / "pointmass-open" / f"result{k}.jsonl",
+                        _records("pointmass-open", method, "learned", seed, s, rng))
         truth[method] = per_seed
     # an ablation row: soft value iteration, two seeds
     for seed in (0, 1):
         s = rng.random(40) < 0.5
-        write_jsonl(tmp_path / "res" / "pointmass-open" / f"plan2vec-greedy--learned--seed{seed}-soft.jsonl",
-                    _records("pointmass-open", "plan2vec-greedy", "learned", f"seed{seed}-soft", seed, s, rng))
+        write_jsonl(tmp_path / "res" / "pointmass-open" / f"soft{seed}.jsonl",
+                    _records("pointmass-open", "plan2vec/greedy", "learned", seed, s, rng, ablation="soft"))
     return tmp_path, truth
 
 
 def _direct_ci(groups, n_boot=4000, seed=7):
-    """Hierarchical percentile bootstrap written out plainly: seeds, then episodes within seeds."""
+    """Hierarchical percentile bootstrap written out plainly: seeds, then one draw of episode ids shared
+    by every drawn seed."""
     rng = np.random.default_rng(seed)
     stats = np.empty(n_boot)
     for b in range(n_boot):
         seeds = rng.integers(0, len(groups), len(groups))
-        stats[b] = np.concatenate([rng.choice(groups[k], len(groups[k])) for k in seeds]).mean()
+        e = rng.integers(0, len(groups[0]), len(groups[0]))
+        stats[b] = np.concatenate([groups[k][e] for k in seeds]).mean()
     return np.quantile(stats, [0.025, 0.975])
 
 
@@ -73,7 +88,8 @@ def test_intervals_match_direct_computation(fixture_results):
         # steps on success: failures excluded
         assert r["steps_success"]["mean"] == pytest.approx(20.0)
         assert r["seeds"] == [0, 1, 2] and r["data_frames"] == [20000] and r["code_version"] == ["abc1234"]
-    assert by[("plan2vec-greedy", "soft")]["seeds"] == [0, 1]
+        assert r["code_train"] == ["t0"] and r["train_seconds_mean"] == pytest.approx(61.0)
+    assert by[("plan2vec/greedy", "soft")]["seeds"] == [0, 1]
 
 
 def test_files_name_every_row(fixture_results):
@@ -83,25 +99,53 @@ def test_files_name_every_row(fixture_results):
     assert "### pointmass-open" in md and "### pointmass-open — ablations" in md
     line = next(l for l in md.splitlines() if l.startswith("| dijkstra | learned |"))
     assert "0,1,2" in line and "20000" in line and "abc1234" in line
+    assert any(l.startswith("| outside-pca/greedy | learned |") for l in md.splitlines())  # an outside method's row
     rows = list(csv.DictReader(open(root / "lb" / "leaderboard.csv")))
-    assert len(rows) == 4 and {r["ablation"] for r in rows} == {"default", "soft"}
+    assert len(rows) == 5 and {r["ablation"] for r in rows} == {"default", "soft"}
     assert all(r["task"] and r["method"] and r["servo"] and r["seeds"] and r["code_version"] for r in rows)
     js = json.loads((root / "lb" / "leaderboard.json").read_text())
-    assert len(js["rows"]) == 4 and "bootstrap" in js["meta"]["interval"]
+    assert len(js["rows"]) == 5 and "bootstrap" in js["meta"]["interval"]
     for png in ("success.png", "success_vs_time.png"):
         size = (root / "lb" / png).stat().st_size
         assert 2000 < size < 200_000
 
 
-def test_tags_and_duplicate_seeds(tmp_path):
-    assert tag_of("seed3") == "" and tag_of("seed0-rgt-soft") == "rgt-soft" and tag_of("fake") == "fake"
+def test_build_is_byte_identical_and_plots_every_method(fixture_results):
+    root, _ = fixture_results
+    build(root / "res", root / "a", n_boot=300)
+    build(root / "res", root / "b", n_boot=300)
+    for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json"):
+        assert (root / "a" / f).read_bytes() == (root / "b" / f).read_bytes(), f
+    from eval.leaderboard import method_sort_key
+    assert sorted(["random", "outside-pca/greedy", "dijkstra", "plan2vec/interp", "plan2vec/greedy", "vae/greedy"],
+                  key=method_sort_key) == ["plan2vec/greedy", "plan2vec/interp", "vae/greedy", "outside-pca/greedy",
+                                           "dijkstra", "random"]
+
+
+def test_other_protocols_never_pool_and_duplicate_seeds_are_named(tmp_path):
     rng = np.random.default_rng(0)
-    recs = _records("pointmass-open", "vae", "learned", "seed0", 0, [True], rng)
-    write_jsonl(tmp_path / "pointmass-open" / "vae--learned--seed0.jsonl", recs)
-    write_jsonl(tmp_path / "pointmass-open" / "vae--learned--seed0-copy.jsonl",
-                [{**r, "name": "seed0"} for r in recs])
-    with pytest.raises(ValueError, match="appears twice"):
+    write_jsonl(tmp_path / "pointmass-open" / "a.jsonl", _records("pointmass-open", "vae/greedy", "learned", 0, [True] * 5, rng))
+    write_jsonl(tmp_path / "pointmass-open" / "b.jsonl", _records("pointmass-open", "vae/greedy", "learned", 1, [False] * 5, rng,
+                                                                  protocol_hash="p2"))  # another success radius
+    rows = build(tmp_path, tmp_path / "lb", n_boot=100)
+    assert len(rows) == 2 and sorted(r["seeds"] for r in rows) == [[0], [1]]
+    assert "(protocol p1)" in (tmp_path / "lb" / "leaderboard.md").read_text()
+    write_jsonl(tmp_path / "pointmass-open" / "copy.jsonl", _records("pointmass-open", "vae/greedy", "learned", 0, [True], rng))
+    with pytest.raises(ValueError, match="also in"):
         load_results(tmp_path)
+
+
+def test_no_records_leaves_the_tables_untouched(tmp_path):
+    out = tmp_path / "lb"
+    out.mkdir()
+    (out / "leaderboard.md").write_text("committed\n")
+    (tmp_path / "res").mkdir()
+    with pytest.raises(NoRecords, match="no result records"):
+        build(tmp_path / "res", out)
+    assert (out / "leaderboard.md").read_text() == "committed\n"
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "leaderboard.py"), "--results", str(tmp_path / "res"),
+                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "no result records" in r.stderr and (out / "leaderboard.md").read_text() == "committed\n"
 
 
 def test_cli_builds_the_tables(fixture_results):
@@ -110,7 +154,7 @@ def test_cli_builds_the_tables(fixture_results):
                         "--out", str(root / "cli"), "--n-boot", "300"], cwd=ROOT, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "| plan2vec-greedy | learned |" in r.stdout
+    assert "| plan2vec/greedy | learned |" in r.stdout
     assert (root / "cli" / "leaderboard.csv").exists()
 
 
@@ -171,22 +215,22 @@ def test_success_bench_checks_the_targets():
     sys.modules["success_rates"] = mod  # its dataclass looks its module up
     spec.loader.exec_module(mod)
     row = lambda s: {"success": {"mean": s}}
-    rows = {("pointmass-open", "plan2vec-greedy"): row(0.96), ("pointmass-open", "dijkstra"): row(1.0),
-            ("pointmass-ring", "plan2vec-greedy"): row(0.91), ("pointmass-ring", "vae"): row(0.75),
+    rows = {("pointmass-open", "plan2vec/greedy"): row(0.96), ("pointmass-open", "dijkstra"): row(1.0),
+            ("pointmass-ring", "plan2vec/greedy"): row(0.91), ("pointmass-ring", "vae/greedy"): row(0.75),
             ("pointmass-ring", "dijkstra"): row(0.93)}
     got = {name: ok for name, _, ok in mod.targets(rows)}
-    assert got["pointmass-open: plan2vec-greedy ≥ 97 %"] is False
-    assert got["pointmass-ring: plan2vec-greedy ≥ 90 %"] is True
-    assert got["pointmass-ring: plan2vec-greedy − vae ≥ 20 points"] is False  # 16 points
-    assert got["pointmass-ring: plan2vec-greedy − dijkstra ≥ −5 points"] is True
-    assert got["pointmass-open: plan2vec-greedy − dijkstra ≥ −5 points"] is True  # −4 points
-    assert got["pointmass-cmaze: plan2vec-greedy ≥ 90 %"] is None  # no rows: not claimed either way
+    assert got["pointmass-open: plan2vec/greedy ≥ 97 %"] is False
+    assert got["pointmass-ring: plan2vec/greedy ≥ 90 %"] is True
+    assert got["pointmass-ring: plan2vec/greedy − vae/greedy ≥ 20 points"] is False  # 16 points
+    assert got["pointmass-ring: plan2vec/greedy − dijkstra ≥ −5 points"] is True
+    assert got["pointmass-open: plan2vec/greedy − dijkstra ≥ −5 points"] is True  # −4 points
+    assert got["pointmass-cmaze: plan2vec/greedy ≥ 90 %"] is None  # no rows: not claimed either way
 
 
 def test_a_corrupt_result_file_is_named(tmp_path):
     d = tmp_path / "pointmass-open"
     d.mkdir()
-    write_jsonl(d / "random--learned--seed0.jsonl", _records("pointmass-open", "random", "learned", "seed0", 0,
+    write_jsonl(d / "random--learned--seed0.jsonl", _records("pointmass-open", "random", "learned", 0,
                                                              [1, 0], np.random.default_rng(0)))
     with open(d / "random--learned--seed0.jsonl", "a") as f:
         f.write('{"trunc\n')  # a write cut short
