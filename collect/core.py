@@ -51,8 +51,8 @@ class CollectConfig:
     """frames per episode (default: the task's)"""
     shard_frames: int | None = None
     """about this many frames per shard (default: the task's collection setting)"""
-    image_size: int = 64
-    """image height and width in pixels"""
+    image_size: int | None = None
+    """image height and width in pixels (default: the task's own, e.g. 64; larger mazes draw more)"""
     backend: Literal["local", "ray"] = "local"
     """'local': this machine (--workers processes); 'ray': one Ray task per shard on a Ray cluster
     (needs the `ray` extra; --out must be on storage every node mounts; same data as 'local')"""
@@ -151,6 +151,11 @@ def prepare(cfg: CollectConfig, out: Path) -> dict:
         raise CollectError(f"--n must be a positive number of frames, got {cfg.n}")
     if cfg.workers <= 0:
         raise CollectError(f"--workers must be at least 1, got {cfg.workers}")
+    if cfg.image_size is None:  # the task's own size, recorded in meta.json like a given one
+        import dataclasses
+        probe = sim.make(cfg.task)
+        cfg = dataclasses.replace(cfg, image_size=int(probe.image_size))
+        probe.close()
     if cfg.image_size < 16:
         raise CollectError(f"--image-size must be at least 16, got {cfg.image_size}")
     if cfg.backend not in ("local", "ray"):
@@ -226,7 +231,7 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
     done_frames = (len(shards) - len(todo)) * meta["episodes_per_shard"] * meta["episode_length"]
     bar = tqdm(total=meta["n_frames"], initial=min(done_frames, meta["n_frames"]), unit="frame",
                desc=f"collect {cfg.task}", disable=not progress, dynamic_ncols=True)
-    args = lambda i: (str(out), cfg.task, cfg.image_size, cfg.seed, i, shards[i], meta["episode_length"])
+    args = lambda i: (str(out), cfg.task, meta["image_size"], cfg.seed, i, shards[i], meta["episode_length"])
     if cfg.backend == "ray" and todo:
         from collect.ray_backend import run_shards
         for _, f, bad in run_shards([args(i) for i in todo], cfg.address):

@@ -393,6 +393,8 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, represe
     gx = None
     if representation is not None:
         gx = representation.encode(models.observe(goal_img, {"state": goal_state}))[0]
+    elif getattr(planner, "goal_from_state", None) is not None:  # the privileged yardstick
+        gx = planner.goal_from_state(goal_state)
     planner.begin(goal_node, gx)
     t2 = _t.perf_counter()
     extra_loc, extra_plan = t1 - t0, t2 - t1
@@ -574,7 +576,7 @@ def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
     return recs
 
 
-def variant_label(models, representation) -> str:
+def variant_label(models, representation, escape: bool = True) -> str:
     """The row's ablation label: graph-run settings that differ from the defaults (reward, value iteration,
     latent dim, observations), then the representation's non-default config fields."""
     parts = []
@@ -589,6 +591,8 @@ def variant_label(models, representation) -> str:
         parts.append(f"obs{v['obs']}")
     if representation is not None:
         parts += [f"{k}={v}" for k, v in sorted((representation.identity.get("config_diff") or {}).items())]
+    if not escape:
+        parts.append("escape-off")  # the plain protocol
     return "-".join(parts) or "default"
 
 
@@ -639,7 +643,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         key = short_hash(ident)
         base = {"identity": ident, "result_key": key, "task": cfg.task, "method": method.name,
                 "representation": method.representation, "planner": method.planner, "servo": servo,
-                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": variant_label(models, rep),
+                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": variant_label(models, rep, cfg.escape),
                 "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
                 "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],
                 "agent_key": agent_key(cfg), "agent": {k: getattr(cfg, k) for k in AGENT_FIELDS},

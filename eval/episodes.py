@@ -186,6 +186,12 @@ def _rope_episode(env, seed: int, i: int) -> Episode:
 
 
 def protocol(task: str) -> dict:
+    if _generator(task) == "ogbench-tasks":
+        return {"n": 5 * OGBENCH_JITTERS, "tasks": "OGBench's five evaluation tasks of the maze (start cell, goal cell), "
+                f"{OGBENCH_JITTERS} jittered episodes each (episode i: task i // {OGBENCH_JITTERS} + 1)",
+                "jitter": "start and goal uniform ±unit/4 per axis (env.sample_task_episode)",
+                "budget": "env.step_budget(geodesic) = ceil(2 × geodesic / 0.025 m) + 20 decision steps",
+                "success": "||position - goal|| < 0.04 at any step", "optimal": "geodesic (m)"}
     if _generator(task) == "free-space":
         return {"n": POINTMASS_N, "min_geodesic": POINTMASS_MIN_GEODESIC, "budget": POINTMASS_BUDGET,
                 "success": "||position - goal|| < 0.04 at any step", "optimal": "geodesic (m)",
@@ -196,8 +202,34 @@ def protocol(task: str) -> dict:
             "start": "env.reset(seed) (seeded random rope)", "goal": "start + m random pick-and-place moves"}
 
 
+OGBENCH_JITTERS = 20  # jittered episodes per OGBench evaluation task (5 tasks → 100 episodes)
+
+
+def _ogbench_episode(env, seed: int, i: int) -> Episode:
+    """Episode i of a maze's set: OGBench task i // OGBENCH_JITTERS (of its five fixed start/goal cells),
+    start and goal jittered as OGBench does (env.sample_task_episode); budget env.step_budget(geodesic)."""
+    task_index, jitter = divmod(i, OGBENCH_JITTERS)
+    for attempt in range(100):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i, attempt]))
+        s, g = env.sample_task_episode(rng, task_index)
+        geo = env.geodesic(s, g)
+        if np.isfinite(geo) and geo > 0:
+            break
+    else:
+        raise EpisodeError(f"{env.task_id} episode {i}: no connected jittered start/goal in 100 attempts")
+    start = {"state": [float(s[0]), float(s[1]), 0.0, 0.0]}
+    goal = [float(g[0]), float(g[1]), 0.0, 0.0]
+    img = env.render_state(np.asarray(goal))
+    return Episode(id=i, start=start, goal_state=goal, goal_spec={"state": goal}, optimal=float(geo),
+                   budget=int(env.step_budget(geo)), goal_image_sha256=image_sha256(img),
+                   start_distance=float(env.state_distance(np.asarray(start["state"]), np.asarray(goal))),
+                   extra={"ogbench_task": task_index + 1, "jitter": jitter,
+                          "ogbench_version": getattr(getattr(env, "maze", None), "version", None)})
+
+
 # episode generator name (a task trait) -> (make(env, seed, i) -> Episode, default number of episodes)
-GENERATORS = {"free-space": (_pointmass_episode, POINTMASS_N), "pick-place-moves": (_rope_episode, ROPE_N)}
+GENERATORS = {"free-space": (_pointmass_episode, POINTMASS_N), "pick-place-moves": (_rope_episode, ROPE_N),
+              "ogbench-tasks": (_ogbench_episode, 5 * OGBENCH_JITTERS)}
 
 
 def generate(task: str, n: int | None = None, env=None, progress: bool = False, kind: str = "test") -> EpisodeSet:

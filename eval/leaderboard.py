@@ -39,6 +39,7 @@ from typing import Literal
 import numpy as np
 
 from eval.common import ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl
+from eval.methods import DEFAULT_METHODS
 from eval.scoring import bootstrap_ci, episode_metric
 
 ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
@@ -46,7 +47,7 @@ ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement
 # display order: these representations first (the rest alphabetically after them), then reference planners
 REP_ORDER = ("plan2vec", "local-metric", "vae", "crl", "hilp", "qrl")
 PLANNER_ORDER = ("greedy", "interp")
-REFERENCE_ORDER = ("dijkstra", "oracle", "random")
+REFERENCE_ORDER = ("dijkstra", "gt-greedy", "oracle", "random")
 
 
 def method_sort_key(method: str) -> tuple:
@@ -84,7 +85,7 @@ class LeaderboardConfig:
     """--run: tasks"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """--run: training seeds (≥ 3 for the leaderboard)"""
-    methods: tuple[str, ...] = ("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy", "oracle", "random")
+    methods: tuple[str, ...] = DEFAULT_METHODS
     """--run: methods (representation/planner or a reference planner)"""
     servos: tuple[str, ...] = ("learned", "oracle")
     """--run: servos"""
@@ -299,19 +300,25 @@ def to_csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def plot_methods(rows: list[dict]) -> list[str]:
+    """The methods the success plot draws: every method of a default row, none dropped."""
+    return sorted({r["method"] for r in rows if r["ablation"] == "default" and r["episode_set"] == "test"},
+                  key=method_sort_key)
+
+
 def plots(rows: list[dict], out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    main = [r for r in rows if r["ablation"] == "default"]
+    main = [r for r in rows if r["ablation"] == "default" and r["episode_set"] == "test"]
     if not main:
         return []
     written = []
     tasks = sorted({r["task"] for r in main})
     servos = sorted({r["servo"] for r in main})
     fig, axes = plt.subplots(len(servos), 1, figsize=(max(6, 1.6 * len(tasks) * 2), 2.8 * len(servos)), squeeze=False)
-    methods = sorted({r["method"] for r in main}, key=method_sort_key)  # every method present, none dropped
+    methods = plot_methods(rows)
     palette = list(plt.cm.tab10.colors) + list(plt.cm.Dark2.colors) + list(plt.cm.Set1.colors)
     colours = {m: palette[i % len(palette)] for i, m in enumerate(methods)}
     for ax, servo in zip(axes[:, 0], servos):

@@ -4,6 +4,8 @@
     vae/interp         representation 'vae', straight-line interpolation in its latent space
     dijkstra           reference planner on the same graph (no representation)
     oracle, random     reference planners on the ground-truth state graph / the graph
+    gt-greedy          greedy on the same graph with ground-truth positions as latents (a privileged
+                       yardstick: the Euclidean heuristic a perfect metric-free encoder would give)
 
 Representations are those of plan2vec.representation (built-ins or `file.py:Name`); planners are
 eval.planners'. The names of earlier versions map to these (`ALIASES`, docs/METHODS.md).
@@ -13,12 +15,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 REPRESENTATION_PLANNERS = ("greedy", "interp")
-REFERENCE_PLANNERS = ("dijkstra", "oracle", "random")
+REFERENCE_PLANNERS = ("dijkstra", "oracle", "random", "gt-greedy")
+PRIVILEGED = ("oracle", "gt-greedy")  # read ground-truth state at test time: yardsticks, never methods
 PLANNER_NAMES = REPRESENTATION_PLANNERS + REFERENCE_PLANNERS
 ALIASES = {"plan2vec-greedy": "plan2vec/greedy", "plan2vec-interp": "plan2vec/interp", "vae": "vae/greedy"}
-DEFAULT_METHODS = ("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy", "oracle", "random")
+DEFAULT_METHODS = ("plan2vec/greedy", "plan2vec/interp", "local-metric/greedy", "dijkstra", "vae/greedy", "gt-greedy",
+                   "oracle", "random")
 # reference planners first among the fixed ones; representations in the order the user gives them
-REFERENCE_ORDER = ("dijkstra", "oracle", "random")
+REFERENCE_ORDER = ("dijkstra", "gt-greedy", "oracle", "random")
 
 
 class MethodError(ValueError):

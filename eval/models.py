@@ -76,6 +76,8 @@ class RunModels:
     """f of a typical one-step move: the median f over the graph's temporal (consecutive-frame) edges
     (None: neighbour_threshold)"""
 
+    node_positions: np.ndarray | None = None
+    """(N, p) recorded positions of the graph nodes (ground truth: only the gt-greedy yardstick reads it)"""
     graph_hash: str | None = None
     """content hash of local_metric.pt + graph.npz (the graph every method plans on)"""
 
@@ -186,6 +188,9 @@ def load_run(run_dir, ds, device: str = "auto", reps=(), rep_configs: dict | Non
                   step_scale=step_scale, graph_hash=_graph_hash(run_dir))
     for name in reps:
         m.reps[name] = load_representation(name, m, ds, device, (rep_configs or {}).get(name))
+    import sim
+    if ds.task in sim.task_ids() and sim.traits(ds.task).position_dims:
+        m.node_positions = np.asarray(ds.states[graph.frames][:, :sim.traits(ds.task).position_dims], np.float32)
     return m
 
 

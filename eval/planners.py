@@ -12,6 +12,7 @@ for the learned servo, the goal state for the oracle servo).
 | dijkstra | – | the next hop of a shortest path on the same graph (scipy csgraph from the goal, once per episode and again only when the stuck escape bans nodes; edge cost = the local metric f, the graph's edge value; `weight="hops"`: 1 per hop) |
 | oracle | ground truth | the next hop of a shortest path on the ground-truth state graph |
 | random | – | a uniformly random neighbour |
+| gt-greedy | ground truth (privileged yardstick) | greedy on the same graph with the nodes' recorded positions as latents and the goal's position |
 
 A representation (plan2vec.representation) supplies the node latents z and the distance (L2 unless it has
 its own). Waypoints are chained (see `Planner`) until at least `min_separation` from the current node;
@@ -325,6 +326,12 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
     sep = {"separation": learned_separation(models), "min_separation": min_separation * scale, "max_hops": max_hops}
     if name == "random":
         return RandomPlanner(models.graph, seed, **sep)
+    if name == "gt-greedy":
+        if env is None or models.node_positions is None:
+            raise PlannerError("gt-greedy needs the task and the graph nodes' recorded positions")
+        p = GreedyPlanner(models.graph, models.node_positions, label, lookahead, **sep)
+        p.goal_from_state = lambda goal_state: np.asarray(goal_state, np.float32)[: models.node_positions.shape[1]]
+        return p
     if name == "dijkstra":
         return ShortestPathPlanner(models.graph, label, weight=dijkstra_weight, lookahead=lookahead, **sep)
     if representation is None:

@@ -104,6 +104,7 @@ def ensure_trained(name: str, ds, run_dir: Path, config, seed: int, prepare: boo
         shutil.rmtree(tmp, ignore_errors=True)
         raise RepresentationError(f"representation {name!r}: train failed: {type(e).__name__}: {e}") from e
     seconds = round(time.time() - t0, 1)
+    _check_trained(spec, tmp, ds)
     info = {"name": spec.name, "source": spec.source, "config": config_dict(config),
             "config_hash": config_hash(spec, config), "seed": int(seed), "data": str(ds.root),
             "data_fingerprint": _data_fingerprint(ds), "code_version": code_version(), "train_seconds": seconds,
@@ -114,6 +115,25 @@ def ensure_trained(name: str, ds, run_dir: Path, config, seed: int, prepare: boo
         shutil.rmtree(folder)
     os.replace(tmp, folder)
     return folder, seconds
+
+
+def _check_trained(spec, folder: Path, ds, n: int = 4) -> None:
+    """Load what `train` wrote and encode a few training frames: a wrong shape or non-finite latents
+    are found here, before anything is kept (the temporary folder is removed)."""
+    try:
+        rep = CheckedRepresentation(spec.load(folder, "cpu"), spec.name)
+        frames = ds.frames("train")[:n]
+        z = rep.encode(np.asarray(ds.images[frames]))
+        d = rep.distance(z, z[0])
+        if not np.isfinite(d).all():
+            raise RepresentationError(f"representation {spec.name!r}: distance returned non-finite values")
+    except RepresentationError:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    except Exception as e:  # noqa: BLE001
+        shutil.rmtree(folder, ignore_errors=True)
+        raise RepresentationError(f"representation {spec.name!r}: load or encode after training failed: "
+                                  f"{type(e).__name__}: {e}") from e
 
 
 def _graph_run_identity(name: str, run_dir: Path, models) -> dict:

@@ -34,11 +34,11 @@ def _draw_walls(ax, env, arena: float) -> None:
 
 
 def _arena(env) -> float:
-    try:
-        from sim.pointmass import ARENA
-        return float(ARENA)
-    except ImportError:  # pragma: no cover
-        return 0.29
+    """Half the side of the task's free arena (m): the env's own where it has one (larger mazes)."""
+    if getattr(env, "arena_half", None) is not None:
+        return float(env.arena_half)
+    from sim.pointmass import ARENA
+    return float(ARENA)
 
 
 def grid_observations(env, obs_kind: str, n: int = 33):

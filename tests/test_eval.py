@@ -51,6 +51,17 @@ def test_episode_files_follow_the_protocol(task):
     assert xy.std(0).min() > 0.1
 
 
+@pytest.mark.parametrize("task", [t for t in sim.task_ids() if sim.traits(t).family == "navigation"])
+def test_dev_and_test_sets_are_disjoint_and_regenerate(task):
+    """Every choice of setting is made on dev; the test set (reported) has its own seed and episodes."""
+    test, dev = E.load(task), E.load(task, kind="dev")
+    assert test.kind == "test" and dev.kind == "dev" and test.seed != dev.seed
+    assert len(dev.episodes) == len(test.episodes) >= 100
+    starts = {tuple(e.start["state"]) for e in test.episodes}
+    assert not starts & {tuple(e.start["state"]) for e in dev.episodes}
+    assert E.verify(dev, n=3) == [] and E.verify(test, n=3) == []
+
+
 def test_episodes_regenerate_identically_and_images_match():
     es = E.load("pointmass-cmaze")
     assert E.verify(es, n=8) == []  # same states, specs, lengths and goal-image hashes

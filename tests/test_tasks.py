@@ -46,7 +46,7 @@ def test_unknown_task_lists_known_ids():
 
 def test_shapes_dtypes_finite(env):
     frames, states, info = rollout(env, 0, _n(env.task_id))
-    assert frames.shape[1:] == (64, 64, 3) and frames.dtype == np.uint8
+    assert frames.shape[1:] == (env.image_size, env.image_size, 3) and frames.dtype == np.uint8
     assert states.shape[1:] == (env.state_dim,) and np.all(np.isfinite(states))
     assert info["goal_state"].shape == (env.state_dim,)
     assert np.isfinite(info["distance"]) and isinstance(info["success"], bool)

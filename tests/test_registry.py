@@ -1,0 +1,231 @@
+"""The representation registry and the task traits: outside methods in one file, training without
+ground-truth state, result identities that never reuse stale results, clear errors for bad input, and a
+task registered under any id running the whole loop."""
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sim
+from collect.core import CollectConfig, collect
+from collect.dataset import open_dataset
+from eval import episodes as E
+from eval.closed_loop import ClosedLoopConfig, evaluate, identity, prepare, protocol, short_hash
+from eval.methods import Method, MethodError, parse_method
+from plan2vec.representation import RepresentationError, TrainingView, resolve
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = ROOT / "eval" / "closed_loop.py"
+TINY_TRAIN = "--local-metric.steps 60 --vi.updates 40 --no-figures"
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 1500-frame pointmass-open data set and a graph run trained with tiny budgets (in-process)."""
+    root = tmp_path_factory.mktemp("reg")
+    cfg = ClosedLoopConfig(data=root / "data", collect_missing=True, frames=1500, run=root / "run",
+                           methods=("plan2vec/greedy",), servos=("oracle",), references=(), train_args=TINY_TRAIN,
+                           progress=False, threads=1)
+    data, run, _, _ = prepare(cfg)
+    return root, data, run
+
+
+def _cli(args, timeout=600):
+    return subprocess.run([sys.executable, str(CLI)] + args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+# ---- names ---------------------------------------------------------------------------------
+def test_method_names_and_old_aliases():
+    assert parse_method("plan2vec/greedy") == Method("plan2vec", "greedy")
+    assert parse_method("plan2vec-interp") == Method("plan2vec", "interp")  # the old names still parse
+    assert parse_method("vae") == Method("vae", "greedy") and parse_method("dijkstra") == Method(None, "dijkstra")
+    for bad, what in (("greedy", "needs a representation"), ("vae/astar", "unknown planner"),
+                      ("nope", "unknown method"), ("vae/dijkstra", "needs no representation")):
+        with pytest.raises(MethodError, match=what):
+            parse_method(bad)
+
+
+def test_registry_resolves_builtins_and_files(tmp_path):
+    assert resolve("plan2vec").graph_run and not resolve("vae").graph_run
+    spec = resolve(f"{ROOT / 'examples' / 'pixel_pca.py'}:PixelPCA")
+    assert spec.name == "pixel-pca" and spec.config().components == 8
+    with pytest.raises(RepresentationError, match="unknown representation"):
+        resolve("no-such-method")
+    f = tmp_path / "m.py"
+    f.write_text("class Half:\n    name = 'half'\n")
+    with pytest.raises(RepresentationError, match="has no attribute 'Other'"):
+        resolve(f"{f}:Other")
+    with pytest.raises(RepresentationError, match="lacks Config, train, load"):
+        resolve(f"{f}:Half")
+    with pytest.raises(RepresentationError, match="no such file"):
+        resolve(f"{tmp_path / 'missing.py'}:X")
+
+
+def test_training_view_holds_no_state(tiny):
+    _, data, _ = tiny
+    ds = open_dataset(data)
+    view = TrainingView(ds)
+    assert len(view) == len(ds) and view.images[3].shape == (64, 64, 3)
+    assert np.array_equal(view.frames("val"), ds.frames("val"))
+    for name in ("states", "ds", "root"):
+        with pytest.raises(AttributeError, match="images, actions, episode ids and step indices only"):
+            getattr(view, name)
+    assert not any(np.shares_memory(np.asarray(v), ds.states) for v in (view.actions, view.episode_id, view.step_index))
+    assert "state_dim" not in view.meta and set(view.meta) >= {"task", "image_size", "n_frames"}
+
+
+# ---- identity and protocol -----------------------------------------------------------------
+def test_changing_the_success_radius_changes_the_identity():
+    """A result is reused (and pooled) only under the same protocol: another success radius, budget or
+    stuck-escape setting gives another protocol hash, so another file and another row."""
+    env = sim.make("pointmass-open")
+    es = E.load("pointmass-open")
+    cfg = ClosedLoopConfig()
+    m = Method(None, "dijkstra")
+    a = identity(cfg, m, "oracle", env, es, None, None, None, "d")
+    env.success_threshold = 0.05
+    b = identity(cfg, m, "oracle", env, es, None, None, None, "d")
+    env.success_threshold = 0.04
+    c = identity(ClosedLoopConfig(stuck_window=4), m, "oracle", env, es, None, None, None, "d")
+    d = identity(cfg, m, "learned", env, es, None, None, "sha-one", "d")
+    e = identity(cfg, m, "learned", env, es, None, None, "sha-two", "d")  # a retrained inverse model
+    assert len({short_hash(x) for x in (a, b, c, d, e)}) == 5
+    assert a["protocol_hash"] != b["protocol_hash"] != c["protocol_hash"]
+    assert protocol(cfg, env, es)["success_threshold"] == 0.04
+
+
+# ---- an outside method, end to end through the CLI ------------------------------------------
+def test_outside_method_in_one_file_trains_evaluates_and_appears_in_the_leaderboard(tiny, tmp_path):
+    root, data, run = tiny
+    outside = tmp_path / "mine" / "pixel_pca.py"  # outside every package of the repository
+    outside.parent.mkdir()
+    shutil.copy(ROOT / "examples" / "pixel_pca.py", outside)
+    res = tmp_path / "res"
+    r = _cli(["--data", str(data), "--run", str(run), "--representation", f"{outside}:PixelPCA",
+              "--methods", "dijkstra", "--servos", "oracle", "--references", "--episodes", "3", "--gifs", "0",
+              "--results", str(res), "--no-progress", "--threads", "1"])
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "| pixel-pca/greedy | oracle |" in r.stdout and "| pixel-pca/interp | oracle |" in r.stdout
+    folder = next((run / "reps").glob("pixel-pca-*-s0"))
+    info = json.loads((folder / "representation.json").read_text())
+    assert info["source"] == f"{outside}:PixelPCA" and info["config"]["components"] == 8
+    recs = [json.loads(l) for p in (res / "pointmass-open").glob("pixel-pca-greedy--*.jsonl")
+            for l in p.read_text().splitlines()]
+    assert len(recs) == 3 and recs[0]["identity"]["representation"]["name"] == "pixel-pca"
+    assert recs[0]["identity"]["representation"]["files_hash"] and recs[0]["train_seconds"] is not None
+    from eval.leaderboard import build, plot_methods
+    rows = build(res, tmp_path / "lb", n_boot=100)
+    assert {"pixel-pca/greedy", "pixel-pca/interp", "dijkstra"} <= {r["method"] for r in rows}
+    assert "pixel-pca/greedy" in plot_methods(rows)
+    assert "| pixel-pca/greedy | oracle |" in (tmp_path / "lb" / "leaderboard.md").read_text()
+    assert "pixel-pca/interp" in (tmp_path / "lb" / "leaderboard.csv").read_text()
+
+
+BAD_METHODS = '''
+from dataclasses import dataclass
+import numpy as np
+
+@dataclass
+class C:
+    """nothing"""
+
+class Rep:
+    def __init__(self, kind): self.kind = kind
+    def encode(self, images):
+        n = len(images)
+        return np.zeros((n + 1, 2), np.float32) if self.kind == "shape" else np.full((n, 2), np.nan, np.float32)
+
+class WrongShape:
+    name = "wrong-shape"
+    Config = C
+    @staticmethod
+    def train(view, out, config, seed): (out / "x").write_text("x")
+    @staticmethod
+    def load(out, device="cpu"): return Rep("shape")
+
+class NotFinite(WrongShape):
+    name = "not-finite"
+    @staticmethod
+    def load(out, device="cpu"): return Rep("nan")
+'''
+
+
+@pytest.mark.parametrize("args,what", [
+    (["--methods", "nope/greedy"], "unknown representation 'nope'"),
+    (["--methods", "plan2vec/astar"], "unknown planner 'astar'"),
+    (["--representation", "{bad}:Missing"], "has no attribute 'Missing'"),
+    (["--representation", "{bad}:WrongShape"], "encode of 4 images returned shape (5, 2)"),
+    (["--representation", "{bad}:NotFinite"], "non-finite values"),
+])
+def test_bad_methods_are_one_error_line_and_nothing_is_written(tiny, tmp_path, args, what):
+    _, data, run = tiny
+    bad = tmp_path / "bad.py"
+    bad.write_text(BAD_METHODS)
+    res = tmp_path / "res"
+    before = sorted(p.name for p in (run / "reps").glob("*")) if (run / "reps").exists() else []
+    methods = [] if "--methods" in args else ["--methods", "dijkstra"]  # only the outside method trains
+    r = _cli(["--data", str(data), "--run", str(run), "--servos", "oracle", "--references", "--episodes", "1",
+              "--results", str(res), "--no-progress"] + methods + [a.format(bad=bad) for a in args])
+    assert r.returncode != 0
+    err = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+    assert len(err) == 1 and what in err[0], r.stderr[-1500:]
+    assert "Traceback" not in r.stderr
+    assert not res.exists()  # no result written
+    after = sorted(p.name for p in (run / "reps").glob("*")) if (run / "reps").exists() else []
+    assert after == before  # no representation folder kept
+
+
+def test_data_and_run_paths_are_checked_before_anything_runs(tmp_path):
+    missing = tmp_path / "not-a-data-set"
+    r = _cli(["--data", str(missing), "--run", str(missing)])
+    assert r.returncode != 0 and "error:" in r.stderr and not missing.exists()
+    r = _cli(["--data", str(missing), "--run", str(tmp_path / "run")])
+    assert r.returncode != 0 and "does not exist" in r.stderr and not missing.exists()
+    r = _cli(["--data", str(missing), "--run", str(missing / "run"), "--collect-missing"])
+    assert r.returncode != 0 and "inside --data" in r.stderr and not missing.exists()
+
+
+def test_a_truncated_checkpoint_is_one_error_line(tiny, tmp_path):
+    _, data, run = tiny
+    cut = tmp_path / "run"
+    shutil.copytree(run, cut, ignore=shutil.ignore_patterns("reps", "eval_cache"))
+    blob = (cut / "local_metric.pt").read_bytes()
+    (cut / "local_metric.pt").write_bytes(blob[: len(blob) // 3])
+    r = _cli(["--data", str(data), "--run", str(cut), "--methods", "dijkstra", "--servos", "oracle",
+              "--references", "--episodes", "1", "--results", str(tmp_path / "res"), "--no-progress"])
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    err = [l for l in r.stderr.splitlines() if l.startswith("error:")]
+    assert len(err) == 1 and "local_metric.pt" in err[0] and "train" in err[0], r.stderr[-1500:]
+
+
+# ---- a task under any id ---------------------------------------------------------------------
+def test_a_layout_registered_without_the_pointmass_prefix_runs_the_whole_loop(tmp_path):
+    """Every family rule (collection policy, episodes, SPL path cost, oracle graph, servo architecture)
+    comes from the task's traits, never from its id."""
+    from sim.pointmass import PointMassEnv
+    sim.register("corridor-test", lambda **kw: PointMassEnv("cmaze", **kw), "C-maze under another id",
+                 traits=sim.NAVIGATION)
+    try:
+        es = E.generate("corridor-test", n=3)
+        # one worker: processes started for collection would not know a task registered at run time
+        collect(CollectConfig(task="corridor-test", n=1500, seed=0, workers=1), out=tmp_path / "data", progress=False)
+        assert len(es.episodes) == 3 and all(e.optimal >= 0.15 for e in es.episodes)
+        cfg = ClosedLoopConfig(task="corridor-test", data=tmp_path / "data", collect_missing=True, frames=1500,
+                               run=tmp_path / "run", methods=("plan2vec/greedy", "dijkstra", "oracle"),
+                               servos=("learned",), references=("oracle--oracle",), train_args=TINY_TRAIN,
+                               results=tmp_path / "res", gifs=0, progress=False, threads=1)
+        cfg.inverse.steps = 30
+        data, run, inv, _ = prepare(cfg)
+        assert open_dataset(data).task == "corridor-test"
+        out = {(s["method"], s["servo"]): s for s in evaluate(cfg, data, run, inv, episode_set=es)}
+        assert set(out) == {("plan2vec/greedy", "learned"), ("dijkstra", "learned"), ("oracle", "learned"),
+                            ("oracle", "oracle")}
+        oracle = out[("oracle", "oracle")]["records"]
+        assert all(0 < r["spl_optimal"] < r["optimal"] for r in oracle)  # position path cost, success region
+        assert np.mean([r["success"] for r in oracle]) >= 2 / 3
+    finally:
+        sim.unregister("corridor-test")
