@@ -9,6 +9,7 @@ the same `collect_shard` as Ray tasks on a cluster); both write the same bytes.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import shutil
 import sys
@@ -42,9 +43,9 @@ class CollectConfig:
     """output folder (default: data/<task>-n<n>-s<seed>)"""
     seed: int = 0
     """master seed: episode i uses SeedSequence([seed, i])"""
-    workers: int = 1
-    """worker processes of the local backend (each runs its own simulator and renderer); the ray
-    backend runs one shard per free CPU of the cluster instead"""
+    workers: int | None = None
+    """worker processes of the local backend (each runs its own simulator and renderer; default: the
+    available cores); the ray backend runs one shard per free CPU of the cluster instead"""
     overwrite: bool = False
     """delete an existing data set in --out and start again"""
     episode_length: int | None = None
@@ -149,7 +150,7 @@ def prepare(cfg: CollectConfig, out: Path) -> dict:
     info = sim.task_info(cfg.task)  # raises with the known ids
     if cfg.n <= 0:
         raise CollectError(f"--n must be a positive number of frames, got {cfg.n}")
-    if cfg.workers <= 0:
+    if cfg.workers is not None and cfg.workers <= 0:
         raise CollectError(f"--workers must be at least 1, got {cfg.workers}")
     if cfg.image_size is None:  # the task's own size, recorded in meta.json like a given one
         import dataclasses
@@ -208,6 +209,16 @@ def prepare(cfg: CollectConfig, out: Path) -> dict:
     return meta
 
 
+def _workers(cfg: CollectConfig) -> int:
+    """--workers, or the cores this process may use."""
+    if cfg.workers is not None:
+        return int(cfg.workers)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) -> Path:
     """Run (or resume) a collection; returns the data-set folder."""
     from tqdm import tqdm
@@ -237,14 +248,14 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
         for _, f, bad in run_shards([args(i) for i in todo], cfg.address):
             invalid += bad
             bar.update(f)
-    elif cfg.workers == 1 or len(todo) <= 1:
+    elif _workers(cfg) == 1 or len(todo) <= 1:
         for i in todo:
             _, f, bad = collect_shard(*args(i))
             invalid += bad
             bar.update(f)
     else:
         # spawn, not fork: a forked GL/EGL or PyBullet context is not safe to reuse in a child
-        with ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(min(_workers(cfg), len(todo)), mp_context=get_context("spawn")) as pool:
             futs = [pool.submit(collect_shard, *args(i)) for i in todo]
             for fut in as_completed(futs):
                 _, f, bad = fut.result()

@@ -50,10 +50,23 @@ def write_jsonl(path, records: Iterable[dict]) -> Path:
     return atomic_write_text(path, "".join(to_json(r) + "\n" for r in records))
 
 
+def write_jsonl_gz(path, records: Iterable[dict]) -> Path:
+    """Compressed records with a fixed gzip header (mtime 0): the same records give the same bytes."""
+    import gzip
+    import io
+    buf = io.BytesIO()
+    with gzip.GzipFile(filename="", mode="wb", fileobj=buf, mtime=0, compresslevel=9) as g:
+        g.write("".join(to_json(r) + "\n" for r in records).encode())
+    return atomic_write_bytes(path, buf.getvalue())
+
+
 def read_jsonl(path) -> list[dict]:
-    """The records of a JSONL file; a line that is not JSON raises ValueError naming the file and line."""
+    """The records of a JSONL file (`.jsonl.gz`: gzip-compressed); a line that is not JSON raises
+    ValueError naming the file and line."""
+    import gzip
     out = []
-    with open(path) as f:
+    opener = (lambda p: gzip.open(p, "rt")) if str(path).endswith(".gz") else open
+    with opener(path) as f:
         for k, line in enumerate(f, 1):
             line = line.strip()
             if line:

@@ -38,7 +38,10 @@ from typing import Literal
 
 import numpy as np
 
-from eval.common import ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl
+from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl,
+                         write_jsonl_gz)
+
+RECORDS = ROOT / "leaderboard" / "records"  # the committed per-episode records the tables are built from
 from eval.methods import DEFAULT_METHODS
 from eval.scoring import bootstrap_ci, episode_metric
 
@@ -71,8 +74,19 @@ ABLATIONS: dict[str, tuple[str, ...]] = {
 class LeaderboardConfig:
     """Build (and optionally first run) the leaderboard tables and plots from result files."""
 
-    results: Path = Path("results")
-    """results root written by eval/closed_loop.py"""
+    results: Path = RECORDS
+    """result records to build from: the committed leaderboard/records (default) or a results root
+    written by eval/closed_loop.py (e.g. results/)"""
+    commit_records: Path | None = None
+    """copy the complete result files of this results root (e.g. results/) into leaderboard/records as
+    compressed records, then build from them (a record made on a dirty tree is refused unless --allow-dirty)"""
+    html: Path | None = None
+    """also write the static web page into this folder (index.html, assets/, gifs/; docs/WEBPAGE.md)"""
+    run_results: Path = Path("results")
+    """--run: where the grid's evaluations write their result files (commit them with --commit-records)"""
+    allow_dirty: bool = False
+    """accept records made from a working tree with uncommitted changes (their code version ends in
+    '-dirty', which every row built from them shows)"""
     out: Path = Path("leaderboard")
     """output folder for leaderboard.{md,csv,json} and the plots"""
     n_boot: int = 2000
@@ -143,7 +157,8 @@ def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
     names are not read). Files without an identity (older versions) are skipped with a warning."""
     rows: dict[tuple, dict[int, list[dict]]] = defaultdict(dict)
     where: dict[tuple, Path] = {}
-    for p in sorted(Path(results).glob("*/*.jsonl")):
+    files = sorted(list(Path(results).glob("*/*.jsonl")) + list(Path(results).glob("*/*.jsonl.gz")))
+    for p in files:
         recs = read_jsonl(p)
         if not recs:
             continue
@@ -524,7 +539,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
         cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
                               data=root / "data" / f"{task}-n{cfg.frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
-                              episodes=cfg.episodes, results=cfg.results, gifs=0 if tag else 2,
+                              episodes=cfg.episodes, results=cfg.run_results, gifs=0 if tag else 2,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
                               progress=cfg.progress)
@@ -575,20 +590,52 @@ def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardCo
     return out
 
 
+def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) -> list[Path]:
+    """Copy every result file under `src` (results/<task>/*.jsonl) into `dst` as <task>/<stem>.jsonl.gz
+    (deterministic gzip); returns the files written. Records of a dirty tree need allow_dirty."""
+    written = []
+    for p in sorted(Path(src).glob("*/*.jsonl")):
+        recs = read_jsonl(p)
+        if not recs or "identity" not in recs[0]:
+            continue
+        dirty = sorted({str((r.get("code") or {}).get("eval") or r.get("code_version")) for r in recs
+                        if str((r.get("code") or {}).get("eval") or r.get("code_version", "")).endswith("-dirty")})
+        if dirty and not allow_dirty:
+            raise SystemExit(f"error: {p}: made from a working tree with uncommitted changes ({', '.join(dirty)}); "
+                             "re-run it from a clean commit, or pass --allow-dirty (its rows then say '-dirty')")
+        slim = [{k: v for k, v in r.items() if k not in ("config",)} for r in recs]
+        written.append(write_jsonl_gz(Path(dst) / p.parent.name / (p.stem + ".jsonl.gz"), slim))
+    return written
+
+
 def main(argv=None) -> list[dict]:
     import tyro
 
     cfg = tyro.cli(LeaderboardConfig, args=argv)
+    if cfg.commit_records is not None:
+        files = commit_records(cfg.commit_records, RECORDS, cfg.allow_dirty)
+        print(f"{len(files)} result files -> {RECORDS}")
+        cfg.results = RECORDS
     if cfg.run:
+        if not cfg.allow_dirty and code_version().endswith("-dirty"):
+            raise SystemExit("error: the working tree has uncommitted changes; commit them so every record names "
+                             "the code that made it, or pass --allow-dirty (the rows then say '-dirty')")
         t0 = time.time()
+        keep = (lambda: commit_records(cfg.run_results, RECORDS, cfg.allow_dirty)) \
+            if Path(cfg.results).resolve() == RECORDS.resolve() else (lambda: None)
         try:
             timings = run_grid(cfg)
-        except GridFailed as e:  # keep what finished: its timings and tables; then fail
+        except GridFailed as e:  # keep what finished: its timings, records and tables; then fail
             record_timings(Path(cfg.out) / "run_timings.json", e.timings, time.time() - t0, cfg)
+            keep()
             build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
             raise
         record_timings(Path(cfg.out) / "run_timings.json", timings, time.time() - t0, cfg)
+        keep()
     rows = build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
+    if cfg.html is not None:
+        from eval.webpage import build_site
+        print(f"web page -> {build_site(cfg.results, cfg.out, cfg.html, rows=rows)}")
     print((Path(cfg.out) / "leaderboard.md").read_text())
     print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, success.png, success_vs_time.png")
     return rows
@@ -597,5 +644,7 @@ def main(argv=None) -> list[dict]:
 if __name__ == "__main__":
     try:
         main()
+    except NoRecords as e:
+        raise SystemExit(str(e))
     except ValueError as e:  # a corrupt or duplicated result file: one line that names it
         raise SystemExit(f"error: {e}")

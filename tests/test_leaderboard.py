@@ -236,3 +236,14 @@ def test_a_corrupt_result_file_is_named(tmp_path):
         f.write('{"trunc\n')  # a write cut short
     with pytest.raises(ValueError, match=r"random--learned--seed0.jsonl: line 3 is not JSON"):
         load_results(tmp_path)
+
+
+def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path):
+    """leaderboard/leaderboard.{md,csv,json} are exactly what the committed records give."""
+    from eval.leaderboard import RECORDS
+    files = list(RECORDS.glob("*/*.jsonl.gz"))
+    assert files, f"no committed records under {RECORDS}"
+    build(RECORDS, tmp_path, n_boot=2000, boot_seed=0)
+    for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json"):
+        assert (tmp_path / f).read_bytes() == (ROOT / "leaderboard" / f).read_bytes(), \
+            f"leaderboard/{f} differs from a rebuild: run `python eval/leaderboard.py` and commit it"
