@@ -247,3 +247,20 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
     for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json"):
         assert (tmp_path / f).read_bytes() == (ROOT / "leaderboard" / f).read_bytes(), \
             f"leaderboard/{f} differs from a rebuild: run `python eval/leaderboard.py` and commit it"
+
+
+def test_commit_records_compresses_deterministically_and_refuses_dirty_code(tmp_path):
+    from eval.leaderboard import commit_records
+    rng = np.random.default_rng(0)
+    src = tmp_path / "results"
+    write_jsonl(src / "pointmass-open" / "a.jsonl", _records("pointmass-open", "dijkstra", "learned", 0, [True, False], rng))
+    one = commit_records(src, tmp_path / "r1")
+    two = commit_records(src, tmp_path / "r2")
+    assert [p.read_bytes() for p in one] == [p.read_bytes() for p in two] and one[0].name == "a.jsonl.gz"
+    assert load_results(tmp_path / "r1").keys() == load_results(src).keys()  # the same rows from either
+    dirty = [{**r, "code": {"train": "t0", "eval": "abc1234-dirty"}}
+             for r in _records("pointmass-open", "random", "learned", 0, [True], rng)]
+    write_jsonl(src / "pointmass-open" / "b.jsonl", dirty)
+    with pytest.raises(SystemExit, match="uncommitted changes"):
+        commit_records(src, tmp_path / "r3")
+    assert len(commit_records(src, tmp_path / "r3", allow_dirty=True)) == 2
