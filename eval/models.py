@@ -19,6 +19,9 @@ import numpy as np
 import scipy.sparse as sp
 
 
+LOCALISE_HNSW_ABOVE = 200_000  # graph nodes above which localisation uses an HNSW index
+
+
 @dataclass
 class GraphView:
     """The data-set graph as the planners see it.
@@ -174,7 +177,10 @@ def load_run(run_dir, ds, device: str = "auto", reps=(), rep_configs: dict | Non
     temporal = np.asarray(getattr(g, "temporal", np.zeros(0, bool)), dtype=bool)
     step_scale = float(np.median(g.adj.data[temporal])) if temporal.size == g.adj.nnz and temporal.any() else None
     graph = GraphView(adj=g.adj, frames=np.asarray(g.frames), embeddings=np.asarray(g.embeddings, dtype=np.float32))
-    index = NeighbourIndex(graph.embeddings)
+    # exact up to LOCALISE_HNSW_ABOVE nodes; HNSW above, where an exact search per decision grows with N
+    # (bench/planning_time.py: 22.6 ms at 1M nodes flat, 0.06 ms HNSW, the same node on 200 of 200 queries)
+    index = NeighbourIndex(graph.embeddings, kind="hnsw" if graph.n_nodes > LOCALISE_HNSW_ABOVE else "flat",
+                           threads=1)
 
     def search(q, k):  # one query at a time: one faiss thread (see eval.common.single_query_threads)
         from eval.common import single_query_threads
