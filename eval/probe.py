@@ -1,11 +1,16 @@
 """Privileged diagnostics of a representation, run by the benchmark (never by a method): how linearly a
-latent carries the agent's position.
+latent carries the agent's position, and how well its distance ranks states by their distance to a goal.
 
 `position_probe(rep, ds)`: encode n_train training frames and n_val validation frames of the data set,
 fit a least-squares linear map (with bias) from latents to the agent's position
 ds.states[:, :position_dims] (sim.traits(task).position_dims) on the training frames, and score R² on
 the validation frames (per position dimension, and their mean). 1 = position is a linear function of the
 latent; 0 = no better than the mean position.
+
+`goal_rank_correlation(rep, ds)`: for validation goal frames, the Spearman correlation between
+rep.distance(z(x), z(goal)) and the Euclidean distance of the agent's positions over validation frames x,
+averaged over goals — what the greedy planner relies on (ranking candidates for one goal). Euclidean
+position distance is the true cost-to-go in the open room only; round walls it is a lower bound.
 """
 from __future__ import annotations
 
@@ -55,3 +60,30 @@ def position_probe(rep, ds, n_train: int = 4000, n_val: int = 2000, seed: int = 
             "n_val": int(len(va)), "latent_dim": int(z_tr.shape[1]), "position_dims": dims, "seed": seed,
             "definition": "R² on validation frames of a least-squares linear map (with bias) from the latent to "
                           "state[:position_dims], fit on training frames"}
+
+
+def goal_rank_correlation(rep, ds, n_goals: int = 20, n_starts: int = 200, seed: int = 0) -> dict:
+    """Mean over n_goals validation goal frames of the Spearman correlation between rep.distance(z, z_goal)
+    and ‖position − goal position‖ over n_starts validation frames (the same starts for every goal)."""
+    import sim
+    from scipy.stats import spearmanr
+
+    dims = int(sim.traits(ds.task).position_dims)
+    if dims <= 0:
+        raise ProbeError(f"task {ds.task!r} has no agent position (traits.position_dims = 0): no rank correlation")
+    rng = np.random.default_rng([seed, 11])
+    va = ds.frames("val")
+    goals = np.sort(rng.choice(va, size=min(n_goals, len(va)), replace=False))
+    starts = np.sort(rng.choice(va, size=min(n_starts, len(va)), replace=False))
+    z_s, z_g = np.asarray(rep.encode(ds.images[starts])), np.asarray(rep.encode(ds.images[goals]))
+    distance = getattr(rep, "distance", None)
+    rhos = []
+    for j, g in enumerate(goals):
+        d = (np.asarray(distance(z_s, z_g[j])) if distance is not None
+             else np.sqrt(((z_s - z_g[j]) ** 2).sum(1)))
+        true = np.linalg.norm(ds.states[starts, :dims] - ds.states[g, :dims], axis=1)
+        rhos.append(spearmanr(d, true).statistic)
+    return {"rho": float(np.nanmean(rhos)), "rho_min": float(np.nanmin(rhos)), "n_goals": int(len(goals)),
+            "n_starts": int(len(starts)), "seed": seed,
+            "definition": "mean over validation goals of the Spearman correlation between rep.distance to the goal "
+                          "and the Euclidean distance of agent positions, over validation frames"}

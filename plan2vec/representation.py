@@ -42,6 +42,7 @@ BUILTINS: dict[str, str] = {
     "vae": "plan2vec.reps:VAEMethod",
     "crl": "plan2vec.crl:CRL",
     "hilp": "plan2vec.hilp:HILP",
+    "qrl": "plan2vec.qrl:QRL",
 }
 
 INFO_FILE = "representation.json"  # written beside a trained representation's files

@@ -120,7 +120,7 @@ class VAEMethod:
         if config.obs != "image":
             raise RepresentationError("the vae representation learns from images (obs 'image'); a state VAE reads "
                                       "ground truth, which no method may")
-        train_vae(view, dataclasses.replace(config, seed=seed), out, progress=True)
+        train_vae(view, dataclasses.replace(config, seed=seed), out, progress=bool(getattr(config, "progress", True)))
 
     @staticmethod
     def load(out, device="auto") -> VAERep:

@@ -1,19 +1,30 @@
-"""VAE baseline: a variational auto-encoder on the same frames; its latent distance is the `vae` planning
-heuristic of eval/ (greedy on the graph with ‖z(n) − z(goal)‖, z = posterior means).
+"""VAE baseline: a variational auto-encoder on the same frames; its latent distance is the `vae`
+representation of eval/ (greedy on the graph with ‖z(n) − z(goal)‖, z = posterior means).
 
-Images: conv encoder from nets (→ 2·z: mean and log-variance), a transposed-conv decoder to 64×64×3
-(sigmoid) means, a Gaussian likelihood with a fixed σ summed over pixels + β·KL (KL weight warmed up).
-The point mass is ~11 pixels of a 64×64 frame and everything else is static. With a Bernoulli
-likelihood the VAE collapses to the empty arena (KL → 0, position R² ≈ 0.02); σ = 0.05 keeps the latent
-in use. The deconv decoder draws the mass in the right place after ~4000 steps (the default; 1500 steps
-left it undrawn, and the 'broadcast' decoder was ~15× slower per step); z then predicts the position
-with linear R² ≈ 0.56 (open room, reported in vae.json) — a non-linear, partly entangled code, which is
-what the VAE baseline of the paper is meant to show.
-State vectors (--obs state): MLP encoder and decoder with a Gaussian (squared error) likelihood.
+Images: conv encoder from nets (→ 2·z: mean and log-variance), a decoder to 64×64×3 (sigmoid) means, a
+Gaussian likelihood with a fixed σ summed over pixels + β·KL (KL weight warmed up).
+
+Making it see the agent (a fair baseline). The point mass is ~12 pixels of a 64×64 frame and everything
+else is static, so a plain VAE reconstructs the empty arena and its latent barely encodes position (the
+previous default — deconv decoder, unweighted likelihood, 4000 steps — reaches linear position R² 0.51
+on the open room (eval/probe.py) and draws the mass as a faint grey blob at best). Two data-only changes
+fix that (R² 1.00 in 2000 steps; docs/BASELINES.md has the numbers):
+- foreground weighting: `train_vae` computes the per-pixel median of training frames (the background;
+  the agent is elsewhere in most frames) and weights each pixel's squared error by 1 + fg_weight where
+  the frame differs from it by more than fg_threshold (dilated by one pixel), so the few agent pixels
+  carry as much of the likelihood as the arena;
+- a spatial-broadcast decoder (Watters et al. 2019): z tiled over a 16×16 grid with coordinate channels,
+  3×3 convs, transposed convs to 64×64 — it renders a small object at a position that is a smooth, near-
+  linear function of z, where a deconv stack from a 4×4 map has to learn position as a lookup.
+The background is stored in vae.pt (buffer `background`) so the figure and a reader can see it; encode
+never uses it. Training reads images only (a TrainingView: no ground-truth state); the position probe
+is the benchmark's (eval/probe.py), never the method's.
+State vectors (--obs state, a privileged control that reads ground truth: the CLI only, from a data-set
+folder): MLP encoder and decoder with a Gaussian (squared error) likelihood.
 
 CLI: python -m plan2vec.vae --data DIR --out RUN [--latent-dim 16] [--steps N] [--seed S]
-writes RUN/vae.pt, RUN/vae.json (config, val reconstruction error, an untrained VAE's, KL, how well z
-predicts the state) and RUN/figures/vae_recon.png.
+writes RUN/vae.pt, RUN/vae.json (config, train seconds, val reconstruction error of all pixels and of the
+foreground pixels, an untrained VAE's, KL) and RUN/figures/vae_recon.png.
 """
 from __future__ import annotations
 
@@ -31,7 +42,7 @@ from torch.nn import functional as F
 from plan2vec.nets import make_encoder, pick_device, to_input
 from collect import atomic
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the `background` buffer and the foreground-weighted likelihood
 
 
 @dataclass
@@ -39,7 +50,7 @@ class VAEConfig:
     """Train a VAE on a data set's training frames (the VAE planning baseline)."""
 
     obs: Literal["image", "state"] = "image"
-    """observations: 'image' (64x64 RGB, conv nets) or 'state' (state vectors, MLPs)"""
+    """observations: 'image' (64x64 RGB, conv nets) or 'state' (state vectors, MLPs; a privileged control)"""
     latent_dim: int = 16
     """dimension of the latent z"""
     beta: float = 1.0
@@ -48,18 +59,27 @@ class VAEConfig:
     """image decoder likelihood: 'gaussian' with fixed --sigma, or 'bernoulli' (binary cross-entropy)"""
     sigma: float = 0.05
     """standard deviation of the Gaussian image likelihood (pixel values in [0, 1])"""
-    decoder: Literal["deconv", "broadcast"] = "deconv"
-    """image decoder: 'deconv' (Linear → 4×4 map → 4 transposed convs) or 'broadcast' (z tiled on a 16×16
-    grid with coordinate channels, then upsampled); see the module note on the small mass"""
+    decoder: Literal["deconv", "broadcast"] = "broadcast"
+    """image decoder: 'broadcast' (z tiled on a 16×16 grid with coordinate channels, 3×3 convs, then
+    upsampled; renders a small object at a position) or 'deconv' (Linear → 4×4 map → 4 transposed convs)"""
+    broadcast_width: int = 32
+    """channels of the broadcast decoder's convs"""
+    fg_weight: float = 50.0
+    """extra likelihood weight of foreground pixels (those differing from the training frames' median image
+    by more than --fg-threshold); 0 = the plain, unweighted VAE"""
+    fg_threshold: float = 0.1
+    """foreground: a pixel whose largest channel difference from the median image exceeds this ([0, 1] units)"""
+    median_frames: int = 2000
+    """training frames (a seeded random subset) whose per-pixel median is the background image"""
     kl_warmup: float = 0.3
     """fraction of the steps over which the KL weight ramps from 0 to beta (against posterior collapse:
     the mass is a few pixels, and without a warm-up the VAE learns the empty arena and ignores it)"""
     widths: tuple[int, ...] = (16, 32, 32, 32)
-    """encoder CNN channel widths (the decoder mirrors them)"""
+    """encoder CNN channel widths (the deconv decoder mirrors them)"""
     hidden: int = 128
     """hidden width of the encoder's and decoder's MLP parts"""
-    steps: int = 4000
-    """optimiser steps (4000: the deconv decoder draws the mass; ~3–5 min on 2 CPU cores)"""
+    steps: int = 2000
+    """optimiser steps (2000: position probe R² 1.00 on the open room, ~4 min on one shared core)"""
     batch: int = 64
     """frames per step"""
     lr: float = 1e-3
@@ -69,9 +89,11 @@ class VAEConfig:
     device: str = "auto"
     """'auto', 'cpu' or 'cuda'"""
     threads: int = 2
-    """torch CPU threads"""
+    """torch CPU threads (0: leave torch's setting)"""
     val_frames: int = 2000
     """validation frames used for the reported errors"""
+    progress: bool = True
+    """show a progress bar"""
 
 
 class ConvDecoder(nn.Module):
@@ -129,10 +151,17 @@ class BroadcastDecoder(nn.Module):
         return self.net(torch.cat([tiled, self.coords.expand(b, -1, -1, -1)], 1))
 
 
+def foreground_mask(x: torch.Tensor, background: torch.Tensor, threshold: float) -> torch.Tensor:
+    """(B, 3, H, W) frames in [0, 1] and the (3, H, W) background → (B, 1, H, W) float mask of pixels
+    whose largest channel difference exceeds `threshold`, dilated by one pixel."""
+    m = ((x - background[None]).abs().amax(1, keepdim=True) > threshold).float()
+    return F.max_pool2d(m, 3, 1, 1)
+
+
 class VAE(nn.Module):
     """encode(obs) → (N, z) posterior means (numpy); decode(z) → observations (numpy)."""
 
-    def __init__(self, obs_shape, cfg: VAEConfig, obs_mean=None, obs_std=None):
+    def __init__(self, obs_shape, cfg: VAEConfig, obs_mean=None, obs_std=None, background=None):
         super().__init__()
         self.cfg = cfg
         self.obs_shape = tuple(int(s) for s in obs_shape)
@@ -141,11 +170,14 @@ class VAE(nn.Module):
         if self.is_image:
             self.encoder = make_encoder(self.obs_shape, 2 * z, widths=tuple(cfg.widths), hidden=cfg.hidden)
             if cfg.decoder == "broadcast":
-                self.decoder = BroadcastDecoder(self.obs_shape, z)
+                self.decoder = BroadcastDecoder(self.obs_shape, z, width=cfg.broadcast_width)
             elif cfg.decoder == "deconv":
                 self.decoder = ConvDecoder(self.obs_shape, z, tuple(cfg.widths), cfg.hidden)
             else:
                 raise ValueError(f"decoder must be 'broadcast' or 'deconv', got {cfg.decoder!r}")
+            h, w, c = self.obs_shape
+            bg = torch.zeros(c, h, w) if background is None else torch.as_tensor(background, dtype=torch.float32)
+            self.register_buffer("background", bg)
         else:
             d = self.obs_shape[0]
             self.encoder = make_encoder(self.obs_shape, 2 * z)
@@ -171,20 +203,28 @@ class VAE(nn.Module):
         mu, logvar = self.encoder(x).chunk(2, dim=-1)
         return mu, logvar.clamp(-12, 8)
 
+    def pixel_weights(self, x: torch.Tensor) -> torch.Tensor | None:
+        """(B, 1, H, W) likelihood weights 1 + fg_weight·foreground, or None (unweighted)."""
+        if not self.is_image or self.cfg.fg_weight <= 0:
+            return None
+        return 1.0 + self.cfg.fg_weight * foreground_mask(x, self.background, self.cfg.fg_threshold)
+
     def loss(self, x: torch.Tensor, generator: torch.Generator | None = None,
              beta: float | None = None) -> tuple[torch.Tensor, dict]:
-        """Negative ELBO per frame (nats) of a prepared batch (KL weighted by beta, default cfg.beta)."""
+        """Negative (foreground-weighted) ELBO per frame (nats) of a prepared batch (KL weighted by beta,
+        default cfg.beta)."""
         mu, logvar = self.posterior(x)
-        target = x
         eps = torch.randn(mu.shape, generator=generator, device=mu.device) if generator is not None else torch.randn_like(mu)
         z = mu + (0.5 * logvar).exp() * eps
         out = self.decoder(z)
+        w = self.pixel_weights(x)
         if self.is_image and self.cfg.likelihood == "bernoulli":
-            rec = F.binary_cross_entropy_with_logits(out, target, reduction="none").flatten(1).sum(1)
+            per_pixel = F.binary_cross_entropy_with_logits(out, x, reduction="none")
         elif self.is_image:  # Gaussian up to its constant
-            rec = (torch.sigmoid(out) - target).pow(2).flatten(1).sum(1) / (2 * self.cfg.sigma ** 2)
+            per_pixel = (torch.sigmoid(out) - x).pow(2) / (2 * self.cfg.sigma ** 2)
         else:
-            rec = 0.5 * (out - x).pow(2).sum(1)
+            per_pixel = 0.5 * (out - x).pow(2)
+        rec = (per_pixel * w if w is not None else per_pixel).flatten(1).sum(1)
         kl = 0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar).sum(1)
         total = (rec + (self.cfg.beta if beta is None else beta) * kl).mean()
         return total, {"rec": float(rec.detach().mean()), "kl": float(kl.detach().mean())}
@@ -219,21 +259,38 @@ class VAE(nn.Module):
         return np.concatenate(outs) if outs else np.zeros((0,) + self.obs_shape)
 
     @torch.no_grad()
-    def reconstruction_error(self, obs, batch_size: int = 512) -> float:
+    def reconstruction_errors(self, obs, batch_size: int = 512) -> dict:
         """Mean squared error per pixel channel in [0, 1] units (images) or per state entry (states),
-        reconstructing from the posterior mean."""
+        reconstructing from the posterior mean: {'all': …} and, for images with a background, 'fg' over the
+        foreground pixels (the agent) only and 'fg_background', the same for the background image as the
+        reconstruction (what a VAE that never draws the agent scores there)."""
         was = self.training
         self.eval()
-        tot, n = 0.0, 0
+        tot, n, fg_tot, fg_n, bg_tot = 0.0, 0, 0.0, 0.0, 0.0
+        has_bg = self.is_image and bool(self.background.abs().sum() > 0)
         for i in range(0, len(obs), batch_size):
             x = self.prepare(np.asarray(obs[i:i + batch_size]))
             o = self.decoder(self.posterior(x)[0])
             o = torch.sigmoid(o) if self.is_image else o * self.obs_std + self.obs_mean
             t = x if self.is_image else x * self.obs_std + self.obs_mean
-            tot += float((o - t).pow(2).sum())
+            sq = (o - t).pow(2)
+            tot += float(sq.sum())
             n += t.numel()
+            if has_bg:
+                m = ((t - self.background[None]).abs().amax(1, keepdim=True) > self.cfg.fg_threshold).float()
+                fg_tot += float((sq * m).sum())
+                fg_n += float(m.sum()) * t.shape[1]
+                bg_tot += float(((self.background[None] - t).pow(2) * m).sum())
         self.train(was)
-        return tot / max(n, 1)
+        out = {"all": tot / max(n, 1)}
+        if has_bg:
+            out["fg"] = fg_tot / max(fg_n, 1.0)
+            out["fg_background"] = bg_tot / max(fg_n, 1.0)
+        return out
+
+    def reconstruction_error(self, obs, batch_size: int = 512) -> float:
+        """Mean squared error per pixel channel (images, [0, 1] units) or per state entry, from the posterior mean."""
+        return self.reconstruction_errors(obs, batch_size)["all"]
 
     def save(self, path) -> None:
         """Atomic: a temporary file in the same folder, then os.replace."""
@@ -248,32 +305,51 @@ class VAE(nn.Module):
         blob = torch.load(Path(path), map_location="cpu", weights_only=False)
         d = dict(blob["config"])
         d["widths"] = tuple(d["widths"])
-        m = cls(blob["obs_shape"], VAEConfig(**d))
-        m.load_state_dict(blob["state_dict"])
+        if blob.get("format", 1) < 2:  # format 1: deconv by default, no background, unweighted
+            d.setdefault("decoder", "deconv")
+            d.setdefault("fg_weight", 0.0)
+            d.setdefault("broadcast_width", 64)
+        known = VAEConfig.__dataclass_fields__
+        m = cls(blob["obs_shape"], VAEConfig(**{k: v for k, v in d.items() if k in known}))
+        state = dict(blob["state_dict"])
+        if m.is_image and "background" not in state:
+            state["background"] = m.background
+        m.load_state_dict(state)
         m.info = blob.get("info", {})
         dev = device if isinstance(device, torch.device) else pick_device(device or "auto")
         return m.to(dev).eval()
 
 
-def _observations(ds, obs: str):
-    from plan2vec.local_metric import dataset_observations
-    return dataset_observations(ds, obs)
+def median_image(images, frames: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """Per-pixel median of up to n of `frames` (a seeded subset) → (3, H, W) float32 in [0, 1]."""
+    rng = np.random.default_rng([seed, 7])
+    sel = np.sort(rng.choice(frames, size=min(n, len(frames)), replace=False))
+    med = np.median(np.asarray(images[sel]), axis=0)  # (H, W, 3)
+    return (med.transpose(2, 0, 1) / 255.0).astype(np.float32)
 
 
-def _linear_r2(z_train, y_train, z_test, y_test) -> float:
-    """R² of a least-squares linear map z → y (how much of the state the latent carries, linearly)."""
-    A = np.c_[z_train, np.ones(len(z_train))]
-    w, *_ = np.linalg.lstsq(A, y_train, rcond=None)
-    pred = np.c_[z_test, np.ones(len(z_test))] @ w
-    ss_res = ((pred - y_test) ** 2).sum(0)
-    ss_tot = ((y_test - y_test.mean(0)) ** 2).sum(0) + 1e-12
-    return float(np.mean(1 - ss_res / ss_tot))
+def _source(data, obs: str):
+    """(observations, the object that gives frames(split) and meta): images from a TrainingView (a Dataset
+    is wrapped in one, so training never sees its states); states only from a Dataset (privileged)."""
+    from plan2vec.representation import TrainingView
+
+    if obs == "state":
+        if not hasattr(data, "root"):
+            raise ValueError("a state VAE reads ground-truth state: give it a data set (collect.dataset.Dataset), "
+                             "not a TrainingView")
+        return np.asarray(data.states, np.float32), data
+    if obs != "image":
+        raise ValueError(f"obs must be 'image' or 'state', got {obs!r}")
+    view = data if isinstance(data, TrainingView) else TrainingView(data)
+    return view.images, view
 
 
-def train_vae(ds, cfg: VAEConfig, out_dir, progress: bool = True) -> VAE:
-    """Train on the training split; writes out_dir/vae.pt, out_dir/vae.json, out_dir/figures/vae_recon.png."""
+def train_vae(data, cfg: VAEConfig, out_dir, progress: bool | None = None) -> VAE:
+    """Train on the training split of `data` (a TrainingView; a Dataset is viewed through one for images);
+    writes out_dir/vae.pt, out_dir/vae.json, out_dir/figures/vae_recon.png."""
     from tqdm import tqdm
 
+    progress = cfg.progress if progress is None else progress
     out_dir = Path(out_dir)
     (out_dir / "figures").mkdir(parents=True, exist_ok=True)
     if cfg.threads:
@@ -281,17 +357,19 @@ def train_vae(ds, cfg: VAEConfig, out_dir, progress: bool = True) -> VAE:
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     device = pick_device(cfg.device)
-    obs = _observations(ds, cfg.obs)
-    train_frames, val_frames = ds.frames("train"), ds.frames("val")
+    obs, src = _source(data, cfg.obs)
+    train_frames, val_frames = src.frames("train"), src.frames("val")
     rng = np.random.default_rng(cfg.seed)
-    mean = std = None
+    mean = std = background = None
     if cfg.obs == "state":
         s = np.asarray(obs)[train_frames]
         mean, std = s.mean(0), s.std(0) + 1e-6
-    model = VAE(obs.shape[1:], cfg, mean, std).to(device)
+    else:
+        background = median_image(obs, train_frames, cfg.median_frames, cfg.seed)
+    model = VAE(obs.shape[1:], cfg, mean, std, background).to(device)
     val_sel = np.sort(rng.choice(val_frames, size=min(cfg.val_frames, len(val_frames)), replace=False))
     val_obs = np.asarray(obs[val_sel])
-    untrained = model.reconstruction_error(val_obs)
+    untrained = model.reconstruction_errors(val_obs)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=max(cfg.steps, 1), pct_start=0.1)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
@@ -312,19 +390,19 @@ def train_vae(ds, cfg: VAEConfig, out_dir, progress: bool = True) -> VAE:
             bar.set_postfix(loss=f"{float(loss.detach()):.1f}", kl=f"{parts['kl']:.1f}")
     train_seconds = time.time() - t0
     model.eval()
-    err = model.reconstruction_error(val_obs)
+    err = model.reconstruction_errors(val_obs)
     with torch.no_grad():
         _, parts = model.loss(model.prepare(val_obs[:512]), torch.Generator(device=device).manual_seed(cfg.seed + 1))
-    tr_sel = np.sort(rng.choice(train_frames, size=min(4000, len(train_frames)), replace=False))
-    z_tr, z_val = model.encode(obs[tr_sel]), model.encode(val_obs)
-    r2 = _linear_r2(z_tr, ds.states[tr_sel][:, :2], z_val, ds.states[val_sel][:, :2])
-    report = {"val_recon_mse": err, "untrained_val_recon_mse": untrained, "val_rec_nats": parts["rec"],
-              "val_kl_nats": parts["kl"], "latent_state_r2_linear": r2,
-              "latent_state_r2_definition": "R² of a linear map from z to the first two state entries (position), fit on train, scored on val",
-              "recon_mse_definition": "mean squared error per pixel channel in [0, 1] from the posterior mean",
-              "train_seconds": round(train_seconds, 1), "loss_history": history, "config": asdict(cfg),
-              "data": str(ds.root)}
-    model.info = {k: report[k] for k in ("val_recon_mse", "latent_state_r2_linear", "data")}
+    report = {"val_recon_mse": err["all"], "untrained_val_recon_mse": untrained["all"],
+              "fg_recon_mse": err.get("fg"), "untrained_fg_recon_mse": untrained.get("fg"),
+              "background_fg_recon_mse": err.get("fg_background"),
+              "val_rec_nats": parts["rec"], "val_kl_nats": parts["kl"],
+              "recon_mse_definition": "mean squared error per pixel channel in [0, 1] from the posterior mean; fg: "
+                                      "over the pixels that differ from the training frames' median image; "
+                                      "background_fg: the median image itself as the reconstruction, on those pixels",
+              "train_seconds": round(train_seconds, 1), "device": str(device), "threads": torch.get_num_threads(),
+              "loss_history": history, "config": asdict(cfg), "data_meta": dict(src.meta)}
+    model.info = {k: report[k] for k in ("val_recon_mse", "fg_recon_mse", "train_seconds")}
     model.save(out_dir / "vae.pt")
     if model.is_image:
         plot_reconstructions(model, val_obs[np.linspace(0, len(val_obs) - 1, 8).astype(int)],
@@ -371,11 +449,11 @@ def main(args: VAEArgs) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     cfg = VAEConfig(**{k: v for k, v in asdict(args).items() if k in VAEConfig.__dataclass_fields__})
     atomic.write_json(args.out / "vae_config.json", {"config": asdict(cfg), "data": str(args.data), "data_meta": ds.meta})
-    train_vae(ds, cfg, args.out, progress=not args.no_progress)
+    train_vae(ds, cfg, args.out, progress=not args.no_progress and cfg.progress)
     report = json.loads((args.out / "vae.json").read_text())
-    print(f"VAE val reconstruction MSE {report['val_recon_mse']:.5f} (untrained {report['untrained_val_recon_mse']:.4f}), "
-          f"KL {report['val_kl_nats']:.1f} nats, position R² from z {report['latent_state_r2_linear']:.3f} "
-          f"({report['train_seconds']} s) -> {args.out / 'vae.pt'}")
+    fg = f", foreground {report['fg_recon_mse']:.4f}" if report.get("fg_recon_mse") is not None else ""
+    print(f"VAE val reconstruction MSE {report['val_recon_mse']:.5f}{fg} (untrained {report['untrained_val_recon_mse']:.4f}), "
+          f"KL {report['val_kl_nats']:.1f} nats ({report['train_seconds']} s) -> {args.out / 'vae.pt'}")
     return report
 
 
