@@ -205,7 +205,11 @@ def rep_configs(cfg: ClosedLoopConfig) -> dict:
             if name in given:
                 raise MethodError(f"--rep-args {name}: {name} is trained with the graph run; use --train-args")
             continue
-        out[name] = config_of(name, given.get(name, ""))
+        rc = config_of(name, given.get(name, ""))
+        for f, v in (("threads", cfg.threads), ("device", cfg.device), ("progress", cfg.progress)):
+            if hasattr(rc, f) and f"--{f}" not in given.get(name, ""):
+                setattr(rc, f, v)  # how to run follows the closed loop unless --rep-args sets it
+        out[name] = rc
     return out
 
 
@@ -291,10 +295,6 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
         import torch
         torch.set_num_threads(cfg.threads)
         for name, rc in reps.items():
-            if hasattr(rc, "threads"):
-                rc.threads = cfg.threads
-            if hasattr(rc, "device"):
-                rc.device = cfg.device
             _, secs = ensure_trained(name, ds, run, rc, cfg.seed, cfg.prepare)
             if secs is not None:
                 seconds[f"rep:{name}"] = secs

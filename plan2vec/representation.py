@@ -258,9 +258,15 @@ def config_dict(config) -> dict:
     return conv(config)
 
 
+# config fields that say how to run, not what to learn: left out of the config hash (recorded beside it)
+RUN_FIELDS = ("device", "threads", "progress")
+
+
 def config_hash(spec: RepresentationSpec, config) -> str:
-    """Short hash of a method's name and full config (a different setting is a different result)."""
-    blob = json.dumps({"name": spec.name, "config": config_dict(config)}, sort_keys=True, default=str)
+    """Short hash of a method's name and config (a different setting is a different result); the
+    fields of RUN_FIELDS (device, threads, progress bars) are left out."""
+    cfg = {k: v for k, v in config_dict(config).items() if k not in RUN_FIELDS}
+    blob = json.dumps({"name": spec.name, "config": cfg}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
