@@ -83,7 +83,8 @@ class LeaderboardConfig:
     html: Path | None = None
     """also write the static web page into this folder (index.html, assets/, gifs/; docs/WEBPAGE.md)"""
     run_results: Path = Path("results")
-    """--run: where the grid's evaluations write their result files (commit them with --commit-records)"""
+    """--run with the default --results: where the grid's evaluations write their result files (then copied
+    into leaderboard/records); with --results R the grid writes into R and builds from it"""
     allow_dirty: bool = False
     """accept records made from a working tree with uncommitted changes (their code version ends in
     '-dirty', which every row built from them shows)"""
@@ -521,6 +522,12 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
             ray.shutdown()
 
 
+def run_results(cfg: LeaderboardConfig) -> Path:
+    """Where --run writes: --results when it names a results root, else --run-results (the committed
+    records are only ever written by commit_records)."""
+    return Path(cfg.run_results) if Path(cfg.results).resolve() == RECORDS.resolve() else Path(cfg.results)
+
+
 def run_grid(cfg: LeaderboardConfig) -> dict:
     """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
     --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
@@ -539,7 +546,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
         cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
                               data=root / "data" / f"{task}-n{cfg.frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
-                              episodes=cfg.episodes, results=cfg.run_results, gifs=0 if tag else 2,
+                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
                               progress=cfg.progress)
@@ -617,12 +624,12 @@ def main(argv=None) -> list[dict]:
         print(f"{len(files)} result files -> {RECORDS}")
         cfg.results = RECORDS
     if cfg.run:
-        if not cfg.allow_dirty and code_version().endswith("-dirty"):
+        to_records = Path(cfg.results).resolve() == RECORDS.resolve()
+        if to_records and not cfg.allow_dirty and code_version().endswith("-dirty"):
             raise SystemExit("error: the working tree has uncommitted changes; commit them so every record names "
                              "the code that made it, or pass --allow-dirty (the rows then say '-dirty')")
         t0 = time.time()
-        keep = (lambda: commit_records(cfg.run_results, RECORDS, cfg.allow_dirty)) \
-            if Path(cfg.results).resolve() == RECORDS.resolve() else (lambda: None)
+        keep = (lambda: commit_records(run_results(cfg), RECORDS, cfg.allow_dirty)) if to_records else (lambda: None)
         try:
             timings = run_grid(cfg)
         except GridFailed as e:  # keep what finished: its timings, records and tables; then fail

@@ -204,13 +204,17 @@ def test_shard_that_fails_for_good_is_a_clear_error_and_keeps_the_rest(cluster, 
 # ---- leaderboard sweep ----------------------------------------------------------------------
 SWEEP = ["--tasks", "pointmass-open", "--seeds", "0", "1", "--methods", "oracle", "random", "--servos", "oracle",
          "--frames", "600", "--episodes", "3", "--no-ablations", "--n-boot", "100", "--no-progress"]
-VOLATILE = {"plan_ms", "localise_ms", "servo_ms", "plan_ms_all", "data", "run", "inverse_model"}  # timings, paths
+VOLATILE = {"plan_ms", "localise_ms", "servo_ms", "plan_ms_all", "plan_ms_episode", "data", "run", "inverse_model",
+            "threads"}  # timings, paths, thread counts (Ray jobs: 1 CPU)
 
 
 def _results(root: Path) -> dict[str, list[dict]]:
+    """{'<method>--<servo>--seed<s>': records} read from the records (file names are hashes)."""
     out = {}
     for p in sorted((root / "pointmass-open").glob("*.jsonl")):
-        out[p.name] = [{k: v for k, v in json.loads(l).items() if k not in VOLATILE} for l in p.read_text().splitlines()]
+        recs = [{k: v for k, v in json.loads(l).items() if k not in VOLATILE} for l in p.read_text().splitlines()]
+        out[f"{recs[0]['method']}--{recs[0]['servo']}--seed{recs[0]['seed']}"] = recs
+        assert p.stem.endswith(recs[0]["result_key"])
     return out
 
 
@@ -225,18 +229,19 @@ def test_leaderboard_sweep_on_ray_equals_local(cluster, tmp_path):
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
     main(["--run", "--root", str(loc_dir), "--results", str(loc_dir / "results"), "--out", str(loc_dir / "lb"), *SWEEP])
     a, b = _results(loc_dir / "results"), _results(ray_dir / "results")
-    assert sorted(b) == sorted(f"{m}--oracle--seed{s}.jsonl" for m in ("oracle", "random") for s in (0, 1))
+    assert sorted(b) == sorted(f"{m}--oracle--seed{s}" for m in ("oracle", "random") for s in (0, 1))
     assert a == b  # every record, success and distances included, apart from timings and paths
     assert all(len(v) == 3 for v in b.values())
     succ = {k: [x["success"] for x in v] for k, v in b.items()}
-    assert sum(succ["oracle--oracle--seed0.jsonl"]) >= sum(succ["random--oracle--seed0.jsonl"]), succ
+    assert sum(succ["oracle--oracle--seed0"]) >= sum(succ["random--oracle--seed0"]), succ
     data = "data/pointmass-open-n600-s0"
     _assert_same_shards(loc_dir / data, ray_dir / data, 1)
     # it did run on Ray: the data set's shards as Ray tasks, every job a 1-CPU Ray task
     assert json.loads((ray_dir / data / "meta.json").read_text())["config"]["backend"] == "ray"
     assert json.loads((loc_dir / data / "meta.json").read_text())["config"]["backend"] == "local"
     for s in (0, 1):
-        cfg = lambda d: json.loads((d / "results" / "pointmass-open" / f"random--oracle--seed{s}.summary.json").read_text())["config"]
+        cfg = lambda d: next(c for c in (json.loads(p.read_text())["config"] for p in (d / "results" / "pointmass-open")
+                                         .glob("random--oracle--*.summary.json")) if c["seed"] == s)
         assert cfg(ray_dir)["threads"] == 1 and cfg(loc_dir)["threads"] == 2
     timings = json.loads((ray_dir / "lb" / "run_timings.json").read_text())
     assert sorted(timings["jobs"]) == ["pointmass-open/seed0", "pointmass-open/seed1"]

@@ -147,7 +147,8 @@ def test_exploded_episode_is_not_written(tmp_path, monkeypatch):
 
     bomb = _ExplodesFirstEpisode()
     monkeypatch.setitem(core._ENV_CACHE, ("rope", 64), bomb)  # the collector's per-process env
-    cfg = core.CollectConfig(task="rope", n=6, episode_length=3, shard_frames=3, seed=0)
+    # one worker: the monkeypatched blow-up lives in this process only
+    cfg = core.CollectConfig(task="rope", n=6, episode_length=3, shard_frames=3, seed=0, workers=1)
     out = core.collect(cfg, out=tmp_path / "ds", progress=False)
     ds = open_dataset(out, verify=True)
     assert ds.meta["invalid_episodes"] == 1 and bomb.stats["blow_ups"] == 1
