@@ -1,32 +1,16 @@
 """Small helpers shared by the eval scripts: atomic writes, JSON(L), code version, config dumps."""
 from __future__ import annotations
 
-import dataclasses
 import json
-import subprocess
 from pathlib import Path
 from typing import Any, Iterable
 
-import numpy as np
 from collect import atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _jsonable(x: Any) -> Any:
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {k: _jsonable(v) for k, v in dataclasses.asdict(x).items()}
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, Path):
-        return str(x)
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+from plan2vec.representation import config_dict as _jsonable  # noqa: E402  one conversion for configs and records
 
 
 def to_json(x: Any, **kw) -> str:

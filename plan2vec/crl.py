@@ -220,12 +220,5 @@ class CRLArgs(CRLConfig):
 
 
 if __name__ == "__main__":
-    import tyro
-
-    from collect.dataset import open_dataset
-    from plan2vec.representation import TrainingView
-
-    args = tyro.cli(CRLArgs)
-    cfg = CRLConfig(**{k: v for k, v in asdict(args).items() if k in CRLConfig.__dataclass_fields__})
-    train_crl(TrainingView(open_dataset(args.data)), cfg, args.out, args.seed)
-    print((args.out / "crl.json").read_text()[:400])
+    from plan2vec.representation import method_cli
+    method_cli(CRL, CRLArgs, "crl.json")

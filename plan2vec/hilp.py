@@ -254,12 +254,5 @@ class HILPArgs(HILPConfig):
 
 
 if __name__ == "__main__":
-    import tyro
-
-    from collect.dataset import open_dataset
-    from plan2vec.representation import TrainingView
-
-    args = tyro.cli(HILPArgs)
-    cfg = HILPConfig(**{k: v for k, v in asdict(args).items() if k in HILPConfig.__dataclass_fields__})
-    train_hilp(TrainingView(open_dataset(args.data)), cfg, args.out, args.seed)
-    print((args.out / "hilp.json").read_text()[:400])
+    from plan2vec.representation import method_cli
+    method_cli(HILP, HILPArgs, "hilp.json")

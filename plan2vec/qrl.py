@@ -256,12 +256,5 @@ class QRLArgs(QRLConfig):
 
 
 if __name__ == "__main__":
-    import tyro
-
-    from collect.dataset import open_dataset
-    from plan2vec.representation import TrainingView
-
-    args = tyro.cli(QRLArgs)
-    cfg = QRLConfig(**{k: v for k, v in asdict(args).items() if k in QRLConfig.__dataclass_fields__})
-    train_qrl(TrainingView(open_dataset(args.data)), cfg, args.out, args.seed)
-    print((args.out / "qrl.json").read_text()[:400])
+    from plan2vec.representation import method_cli
+    method_cli(QRL, QRLArgs, "qrl.json")

@@ -242,20 +242,21 @@ def registered() -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------
-def config_dict(config) -> dict:
-    def conv(x):
-        if dataclasses.is_dataclass(x) and not isinstance(x, type):
-            return {k: conv(v) for k, v in dataclasses.asdict(x).items()}
-        if isinstance(x, dict):
-            return {str(k): conv(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [conv(v) for v in x]
-        if isinstance(x, Path):
-            return str(x)
-        if isinstance(x, np.generic):
-            return x.item()
-        return x
-    return conv(config)
+def config_dict(config):
+    """A config (or any nest of dataclasses, dicts, lists, paths, numpy values) as plain JSON values."""
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return {k: config_dict(v) for k, v in dataclasses.asdict(config).items()}
+    if isinstance(config, dict):
+        return {str(k): config_dict(v) for k, v in config.items()}
+    if isinstance(config, (list, tuple)):
+        return [config_dict(v) for v in config]
+    if isinstance(config, Path):
+        return str(config)
+    if isinstance(config, np.ndarray):
+        return config.tolist()
+    if isinstance(config, np.generic):
+        return config.item()
+    return config
 
 
 # config fields that say how to run, not what to learn: left out of the config hash (recorded beside it)
@@ -296,3 +297,17 @@ def parse_config(spec: RepresentationSpec, args: str = ""):
         return tyro.cli(spec.config, args=shlex.split(args))
     except SystemExit as e:
         raise RepresentationError(f"representation {spec.name!r}: bad config arguments {args!r}") from e
+
+
+def method_cli(method, args_cls, report: str) -> None:
+    """`python -m plan2vec.<method>`: parse `args_cls` (the method's Config plus data, out, seed), train the
+    method on a TrainingView of the data set, print the start of out/<report>."""
+    import tyro
+
+    from collect.dataset import open_dataset
+    args = tyro.cli(args_cls)
+    cfg = method.Config(**{k: v for k, v in dataclasses.asdict(args).items()
+                           if k in method.Config.__dataclass_fields__})
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    method.train(TrainingView(open_dataset(args.data)), Path(args.out), cfg, args.seed)
+    print((Path(args.out) / report).read_text()[:400])
