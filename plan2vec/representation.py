@@ -304,10 +304,14 @@ def method_cli(method, args_cls, report: str) -> None:
     method on a TrainingView of the data set, print the start of out/<report>."""
     import tyro
 
-    from collect.dataset import open_dataset
+    from collect.dataset import DatasetError, open_dataset
     args = tyro.cli(args_cls)
+    try:
+        ds = open_dataset(args.data)
+    except DatasetError as e:  # bad input: one line that names it
+        raise SystemExit(f"error: {e}")
     cfg = method.Config(**{k: v for k, v in dataclasses.asdict(args).items()
                            if k in method.Config.__dataclass_fields__})
     Path(args.out).mkdir(parents=True, exist_ok=True)
-    method.train(TrainingView(open_dataset(args.data)), Path(args.out), cfg, args.seed)
+    method.train(TrainingView(ds), Path(args.out), cfg, args.seed)
     print((Path(args.out) / report).read_text()[:400])
