@@ -176,7 +176,10 @@ def load_representation(name: str, models, ds, device: str = "auto", config=None
         if not (folder / INFO_FILE).exists():
             raise FileNotFoundError(f"{folder}: representation {name!r} is not trained (the closed loop trains it "
                                     "unless --no-prepare)")
-        info = json.loads((folder / INFO_FILE).read_text())
+        try:
+            info = json.loads((folder / INFO_FILE).read_text())
+        except ValueError as e:
+            raise RepresentationError(f"{folder / INFO_FILE}: unreadable ({e}); delete {folder} to train it again") from e
         identity = {"name": spec.name, "source": spec.source, "config_hash": info["config_hash"],
                     "config_diff": config_diff(spec, config), "files_hash": files_hash(folder),
                     "folder": str(folder), "seed": info.get("seed"), "code_version": info.get("code_version"),
