@@ -34,6 +34,36 @@ def write_jsonl(path, records: Iterable[dict]) -> Path:
     return atomic_write_text(path, "".join(to_json(r) + "\n" for r in records))
 
 
+COMMON = "_common"  # first line of a compact record file: the fields every record shares
+
+
+def _round_floats(x: Any, digits: int):
+    if isinstance(x, float):
+        return float(f"{x:.{digits}g}") if x == x and abs(x) != float("inf") else x
+    if isinstance(x, dict):
+        return {k: _round_floats(v, digits) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_round_floats(v, digits) for v in x]
+    return x
+
+
+# timings are noise below a few per cent: 3 significant digits for the per-episode timing summaries
+TIMING_DIGITS = {"plan_ms": 3, "localise_ms": 3, "servo_ms": 3, "plan_ms_episode": 3}
+DROPPED = ("config", "plan_ms_all")  # not committed: the run config (in the run folder) and every decision's time
+
+
+def compact_records(records: list[dict], digits: int = 6) -> list[dict]:
+    """The committed form of one result file: DROPPED fields left out, floats rounded (`digits` significant digits; timings per
+    TIMING_DIGITS) and the fields every record shares written once, on a first `{"_common": {...}}` line.
+    `read_jsonl` expands it back; about 3x smaller than the plain records gzipped."""
+    recs = [{k: _round_floats(v, TIMING_DIGITS.get(k, digits)) for k, v in r.items() if k not in DROPPED}
+            for r in records]
+    if len(recs) < 2:
+        return recs
+    common = {k: v for k, v in recs[0].items() if all(k in r and r[k] == v for r in recs[1:])}
+    return [{COMMON: common}] + [{k: v for k, v in r.items() if k not in common} for r in recs]
+
+
 def write_jsonl_gz(path, records: Iterable[dict]) -> Path:
     """Compressed records with a fixed gzip header (mtime 0): the same records give the same bytes."""
     import gzip
@@ -45,19 +75,27 @@ def write_jsonl_gz(path, records: Iterable[dict]) -> Path:
 
 
 def read_jsonl(path) -> list[dict]:
-    """The records of a JSONL file (`.jsonl.gz`: gzip-compressed); a line that is not JSON raises
-    ValueError naming the file and line."""
+    """The records of a JSONL file (`.jsonl.gz`: gzip-compressed; a compact file's `_common` line is merged
+    into every record); a line that is not JSON raises ValueError naming the file and line."""
     import gzip
     out = []
+    common = None
     opener = (lambda p: gzip.open(p, "rt")) if str(path).endswith(".gz") else open
-    with opener(path) as f:
-        for k, line in enumerate(f, 1):
-            line = line.strip()
-            if line:
-                try:
-                    out.append(json.loads(line))
-                except json.JSONDecodeError as e:
-                    raise ValueError(f"{path}: line {k} is not JSON ({e.msg}); the file is corrupt") from e
+    try:
+        with opener(path) as f:
+            for k, line in enumerate(f, 1):
+                line = line.strip()
+                if line:
+                    try:
+                        rec = json.loads(line)
+                    except json.JSONDecodeError as e:
+                        raise ValueError(f"{path}: line {k} is not JSON ({e.msg}); the file is corrupt") from e
+                    if k == 1 and isinstance(rec, dict) and set(rec) == {COMMON}:
+                        common = rec[COMMON]
+                        continue
+                    out.append({**common, **rec} if common is not None else rec)
+    except (EOFError, gzip.BadGzipFile) as e:
+        raise ValueError(f"{path}: not a complete gzip file ({e}); the file is corrupt") from e
     return out
 
 

@@ -39,7 +39,7 @@ from typing import Literal
 import numpy as np
 
 from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl,
-                         write_jsonl_gz)
+                         compact_records, write_jsonl_gz)
 
 RECORDS = ROOT / "leaderboard" / "records"  # the committed per-episode records the tables are built from
 from eval.methods import DEFAULT_METHODS
@@ -209,8 +209,11 @@ def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000
         row[m] = {"mean": mean, "lo": lo, "hi": hi}
         row[m]["per_seed"] = [float(np.nanmean(list(g.values()))) if np.isfinite(list(g.values())).any()
                               else float("nan") for g in groups]
-    allp = np.array([t for r in allrecs for t in r.get("plan_ms_all", [])])
-    row["plan_ms_median_per_decision"] = float(np.median(allp)) if allp.size else float("nan")
+    # median over (seed, episode) of each episode's median decision time (committed records keep the
+    # per-episode summary, not every decision's time)
+    med = np.array([(r.get("plan_ms") or {}).get("median", np.nan) for r in allrecs], dtype=np.float64)
+    med = med[np.isfinite(med)]
+    row["plan_ms_median_per_decision"] = float(np.median(med)) if med.size else float("nan")
     ts = [v for v in row["train_seconds"].values() if v is not None]
     row["train_seconds_mean"] = float(np.mean(ts)) if ts else float("nan")
     return row
@@ -610,8 +613,7 @@ def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) ->
         if dirty and not allow_dirty:
             raise SystemExit(f"error: {p}: made from a working tree with uncommitted changes ({', '.join(dirty)}); "
                              "re-run it from a clean commit, or pass --allow-dirty (its rows then say '-dirty')")
-        slim = [{k: v for k, v in r.items() if k not in ("config",)} for r in recs]
-        written.append(write_jsonl_gz(Path(dst) / p.parent.name / (p.stem + ".jsonl.gz"), slim))
+        written.append(write_jsonl_gz(Path(dst) / p.parent.name / (p.stem + ".jsonl.gz"), compact_records(recs)))
     return written
 
 

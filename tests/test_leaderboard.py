@@ -264,3 +264,35 @@ def test_commit_records_compresses_deterministically_and_refuses_dirty_code(tmp_
     with pytest.raises(SystemExit, match="uncommitted changes"):
         commit_records(src, tmp_path / "r3")
     assert len(commit_records(src, tmp_path / "r3", allow_dirty=True)) == 2
+
+
+def test_committed_records_are_compact_and_give_the_same_rows(tmp_path):
+    """Committed files write shared fields once and leave out per-decision times; read back, every record
+    has its fields (floats to 6 significant digits) and the rows' success/SPL are the results' own."""
+    from eval.common import COMMON, read_jsonl
+    from eval.leaderboard import aggregate, commit_records
+    rng = np.random.default_rng(1)
+    src = tmp_path / "results"
+    recs = _records("pointmass-open", "dijkstra", "learned", 0, [True, False, True, True], rng)
+    write_jsonl(src / "pointmass-open" / "a.jsonl", recs)
+    (out,) = commit_records(src, tmp_path / "rec")
+    import gzip
+    lines = gzip.decompress(out.read_bytes()).decode().splitlines()
+    assert list(json.loads(lines[0])) == [COMMON] and len(lines) == len(recs) + 1
+    assert "identity" in json.loads(lines[0])[COMMON] and "identity" not in json.loads(lines[1])
+    back = read_jsonl(out)
+    assert [r["episode"] for r in back] == [r["episode"] for r in recs]
+    assert all("plan_ms_all" not in r and r["identity"] == o["identity"] for r, o in zip(back, recs))
+    assert all(abs(r["spl"] - o["spl"]) <= 1e-5 * max(1.0, abs(o["spl"])) for r, o in zip(back, recs))
+    a, b = aggregate(src, n_boot=200), aggregate(tmp_path / "rec", n_boot=200)
+    assert [r["success"]["mean"] for r in a] == [r["success"]["mean"] for r in b] == [0.75]
+    assert abs(a[0]["spl"]["mean"] - b[0]["spl"]["mean"]) < 1e-5
+
+
+def test_a_truncated_compressed_record_is_named(tmp_path):
+    from eval.common import write_jsonl_gz
+    p = write_jsonl_gz(tmp_path / "pointmass-open" / "x.jsonl.gz",
+                       _records("pointmass-open", "random", "learned", 0, [1, 0, 1], np.random.default_rng(0)))
+    p.write_bytes(p.read_bytes()[:-20])
+    with pytest.raises(ValueError, match=r"x.jsonl.gz: not a complete gzip file"):
+        load_results(tmp_path)
