@@ -272,18 +272,18 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
 
 
 def main_for_task(task_id: str, default_out: str | None = None, argv=None) -> Path:
-    """CLI entry of collect/<family>.py: `--task` defaults to `task_id` and must be of its family
-    (the part of the id before the first '-', e.g. 'pointmass')."""
+    """CLI entry of collect/<script>.py: `--task` defaults to `task_id` and must share its traits' family
+    (collect/pointmass.py collects every navigation task: the point-mass rooms and the point mazes)."""
     import tyro
 
     import sim
     from sim.optional import MissingExtraError
 
     cfg = tyro.cli(CollectConfig, default=CollectConfig(task=task_id), args=argv)
-    family = task_id.split("-")[0]
+    family = sim.traits(task_id).family
     try:
-        if cfg.task.split("-")[0] != family:
-            known = [t for t in sim.task_ids() if t.split("-")[0] == family]
+        if sim.traits(cfg.task).family != family:
+            known = [t for t in sim.task_ids() if sim.traits(t).family == family]
             raise CollectError(f"this script collects {family} tasks ({', '.join(known)}), not {cfg.task!r}")
         path = collect(cfg, out=cfg.out or (Path(default_out) if default_out and cfg.task == task_id else None))
     except (CollectError, sim.UnknownTaskError, MissingExtraError) as e:

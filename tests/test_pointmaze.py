@@ -233,3 +233,16 @@ def test_reset_spec_restores_a_state_pressed_on_a_wall(env):
         env.reset(options={"start": {"state": list(env.cell_centres[inner_wall])}})
     with pytest.raises(ValueError, match="outside the maze|inside a wall"):
         env.reset(options={"start": {"state": list(env.cell_centres[i + di, j + dj])}})
+
+
+def test_the_navigation_script_collects_a_point_maze(tmp_path):
+    """`python collect/pointmass.py --task pointmaze-medium` (the issue's command) collects the maze; the rope
+    is another family and is refused with the script's tasks named."""
+    from collect.core import main_for_task
+    from collect.dataset import open_dataset
+    path = main_for_task("pointmass-open", argv=["--task", "pointmaze-medium", "--n", "200", "--workers", "1",
+                                                 "--out", str(tmp_path / "d")])
+    ds = open_dataset(path)
+    assert len(ds) >= 200 and ds.images.shape[1:] == (64, 64, 3) and ds.meta["task"] == "pointmaze-medium"
+    with pytest.raises(SystemExit, match=r"collects navigation tasks \(.*pointmaze-medium.*\), not 'rope'"):
+        main_for_task("pointmass-open", argv=["--task", "rope", "--n", "10", "--out", str(tmp_path / "r")])
