@@ -108,7 +108,9 @@ class TrainConfig:
     device: str = "auto"
     """'auto', 'cpu' or 'cuda'"""
     threads: int = 2
-    """torch CPU threads (the reference machine has 2 cores)"""
+    """torch (and faiss) CPU threads of every stage of the graph run — local metric, graph, value iteration:
+    it overrides --local-metric.threads and --graph.threads, so a run has one thread count (numerics depend
+    on it; it is recorded in config.json and every result record)"""
     figures: bool = True
     """write RUN/figures/ (value maps, planned steps, learning curve)"""
     progress: bool = True
@@ -429,6 +431,7 @@ def train(cfg: TrainConfig) -> dict:
     load_start = _load_average()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+        cfg.local_metric.threads = cfg.graph.threads = cfg.threads  # one thread count for the whole run
     if hasattr(cfg.local_metric, "obs"):
         cfg.local_metric.obs = cfg.obs
     if cfg.game.gamma is None:  # resolved before config.json is written, so the run records the value used

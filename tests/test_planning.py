@@ -211,7 +211,7 @@ TINY = ["--local-metric.steps", "60", "--local-metric.val-pairs", "500", "--vi.e
 def test_cli_image_run_writes_the_run_folder_contract(small_ds, tmp_path):
     run = tmp_path / "run"
     _cli(["--data", small_ds.root, "--out", run, "--reward", "local_metric", "--variant", "soft",
-          "--latent-dim", "5", "--vi.updates", "30", *TINY])
+          "--latent-dim", "5", "--vi.updates", "30", "--threads", "1", "--local-metric.threads", "2", *TINY])
     for f in ("config.json", "local_metric.pt", "local_metric.json", "graph.npz", "global_metric.pt",
               "checkpoint.pt", "node_latents.npy", "log.csv", "summary.json", "figures/value_maps.png",
               "figures/planned_steps.png", "figures/learning_curve.png"):
@@ -229,6 +229,8 @@ def test_cli_image_run_writes_the_run_folder_contract(small_ds, tmp_path):
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["config"]["reward"] == "local_metric" and cfg["config"]["local_metric"]["obs"] == "image"
     assert cfg["data_meta"]["task"] == "pointmass-open"
+    # one thread count for the whole run: --threads overrides the stages' own settings, and is recorded
+    assert cfg["config"]["local_metric"]["threads"] == cfg["config"]["graph"]["threads"] == cfg["torch_threads"] == 1
 
 
 def test_cli_resume_continues_the_step_count(small_ds, tmp_path):
