@@ -7,7 +7,8 @@ Reads the per-episode result files (the same aggregation as eval/leaderboard.py:
 hierarchical bootstrap interval over seeds × episodes) and prints, per task, the success of every
 method with the chosen servo, then each target with its measured value and whether it is met:
 - pointmass-open ≥ 97 % (plan2vec/greedy), each maze ≥ 90 %;
-- plan2vec/greedy ahead of vae/greedy by ≥ 20 points on the mazes;
+- plan2vec/greedy not behind the strongest learned baseline (the best of BASELINES on that task: the
+  VAE and the graph-free temporal-distance representations) on every task with both rows;
 - plan2vec/greedy within 5 points of dijkstra on the same graph;
 - rope ≥ 60 % (an aim), with its normalised improvement.
 Rows with fewer than 3 seeds are flagged. Nothing is run here: run the grid with the leaderboard.
@@ -23,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from eval.leaderboard import aggregate, method_sort_key  # noqa: E402
 
 MAZES = ("pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms")
+BASELINES = ("vae/greedy", "crl/greedy", "hilp/greedy", "qrl/greedy")  # learned representations, same planner
 
 
 @dataclass
@@ -49,10 +51,13 @@ def targets(rows: dict[tuple[str, str], dict]) -> list[tuple[str, float | None, 
     for task, need in [("pointmass-open", 97)] + [(m, 90) for m in MAZES] + [("rope", 60)]:
         v = s(task, "plan2vec/greedy")
         out.append((f"{task}: plan2vec/greedy ≥ {need} %", v, None if v is None else v >= need))
-    for task in MAZES:
-        a, b = s(task, "plan2vec/greedy"), s(task, "vae/greedy")
-        d = None if a is None or b is None else a - b
-        out.append((f"{task}: plan2vec/greedy − vae/greedy ≥ 20 points", d, None if d is None else d >= 20))
+    for task in sorted({t for t, _ in rows}):
+        have = [(s(task, m), m) for m in BASELINES if s(task, m) is not None]
+        a = s(task, "plan2vec/greedy")
+        if a is None or not have:
+            continue
+        b, best = max(have)
+        out.append((f"{task}: plan2vec/greedy − strongest baseline ({best}) ≥ 0 points", a - b, a - b >= 0))
     for task in ("pointmass-open",) + MAZES + ("rope",):
         a, b = s(task, "plan2vec/greedy"), s(task, "dijkstra")
         d = None if a is None or b is None else a - b

@@ -217,11 +217,15 @@ def test_success_bench_checks_the_targets():
     row = lambda s: {"success": {"mean": s}}
     rows = {("pointmass-open", "plan2vec/greedy"): row(0.96), ("pointmass-open", "dijkstra"): row(1.0),
             ("pointmass-ring", "plan2vec/greedy"): row(0.91), ("pointmass-ring", "vae/greedy"): row(0.75),
-            ("pointmass-ring", "dijkstra"): row(0.93)}
+            ("pointmass-ring", "hilp/greedy"): row(0.95), ("pointmass-ring", "crl/greedy"): row(0.2),
+            ("pointmass-ring", "dijkstra"): row(0.93), ("pointmass-open", "vae/greedy"): row(0.9)}
     got = {name: ok for name, _, ok in mod.targets(rows)}
     assert got["pointmass-open: plan2vec/greedy ≥ 97 %"] is False
     assert got["pointmass-ring: plan2vec/greedy ≥ 90 %"] is True
-    assert got["pointmass-ring: plan2vec/greedy − vae/greedy ≥ 20 points"] is False  # 16 points
+    # the strongest baseline of each task is the yardstick (no VAE-only target)
+    assert got["pointmass-ring: plan2vec/greedy − strongest baseline (hilp/greedy) ≥ 0 points"] is False  # −4
+    assert got["pointmass-open: plan2vec/greedy − strongest baseline (vae/greedy) ≥ 0 points"] is True
+    assert not any("vae/greedy ≥ 20" in name for name in got)
     assert got["pointmass-ring: plan2vec/greedy − dijkstra ≥ −5 points"] is True
     assert got["pointmass-open: plan2vec/greedy − dijkstra ≥ −5 points"] is True  # −4 points
     assert got["pointmass-cmaze: plan2vec/greedy ≥ 90 %"] is None  # no rows: not claimed either way
