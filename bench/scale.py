@@ -1,0 +1,231 @@
+"""The whole pipeline at the field's data scale: wall time and peak memory of every stage.
+
+    python bench/scale.py --task pointmaze-medium --frames 1000000           # collect, train, servo, evaluate
+    python bench/scale.py --task pointmaze-medium --frames 20000 100000 1000000 --table-only
+
+Each stage runs as its own process, as a user would type it (the commands are in the JSON):
+- collect:  `python collect/pointmass.py --task T --n N --workers W --out DATA --seed S`
+- train:    `python -m plan2vec.train --data DATA --out RUN --seed S --threads W --graph.index I`
+            (local metric → graph → planning game + value iteration; its sub-stage seconds come from
+            RUN/summary.json; I = `hnsw` from `--hnsw-from` frames up, else the exact `flat` index)
+- inverse:  `python -m eval.inverse_model --data DATA --out RUN` (the learned servo)
+- evaluate: `python eval/closed_loop.py --task T --data DATA --run RUN --methods ... --servos learned oracle`
+            on the task's test episodes (per decision: planning and localisation time from the records)
+
+Per stage: wall seconds, the peak RSS of the largest process (the kernel's ru_maxrss of the stage's
+process and its waited-for children) and of the whole process tree (summed RSS of the stage's process
+and every descendant, sampled from /proc every `--sample-s`): the collection's workers run side by
+side, so the tree's peak is the memory the stage needs. Writes `leaderboard/scale/<task>-n<N>-s<S>.json`
+after each stage (resumable: a stage whose output and measurement exist is not run again) and the table
+`leaderboard/scale/<task>.md` over every size measured so far.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+OUT = ROOT / "leaderboard" / "scale"
+STAGES = ("collect", "train", "inverse", "evaluate")
+METHODS = ("plan2vec/greedy", "plan2vec/interp", "local-metric/greedy", "dijkstra", "gt-greedy", "oracle", "random")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def _children() -> dict[int, list[int]]:
+    kids: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        kids.setdefault(ppid, []).append(int(d))
+    return kids
+
+
+def tree_rss(pid: int) -> int:
+    """Summed resident bytes of `pid` and all its descendants (0 for those that ended meanwhile)."""
+    kids, todo, total = _children(), [pid], 0
+    while todo:
+        p = todo.pop()
+        todo.extend(kids.get(p, []))
+        try:
+            with open(f"/proc/{p}/statm") as f:
+                total += int(f.read().split()[1]) * PAGE
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+def measure(cmd: list[str], log: Path, sample_s: float = 0.2, env: dict | None = None) -> dict:
+    """Run `cmd` (stdout+stderr to `log`); wall seconds, exit code, peak RSS of the largest process and of
+    the process tree (GB)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    peak = [0]
+    with open(log, "wb") as f:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, env=env)
+        done = threading.Event()
+
+        def sample():
+            while not done.is_set():
+                peak[0] = max(peak[0], tree_rss(proc.pid))
+                done.wait(sample_s)
+
+        th = threading.Thread(target=sample, daemon=True)
+        th.start()
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        done.set()
+        th.join()
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    return {"command": " ".join(cmd), "seconds": round(wall, 1), "rc": proc.returncode,
+            "peak_rss_gb_largest_process": round(usage.ru_maxrss * 1024 / 1e9, 3),
+            "peak_rss_gb_tree": round(peak[0] / 1e9, 3), "log": str(log.relative_to(ROOT))}
+
+
+def _done(stage: str, data: Path, run: Path, results: Path, task: str) -> bool:
+    if stage == "collect":
+        return (data / "meta.json").exists()
+    if stage == "train":
+        return (run / "summary.json").exists()
+    if stage == "inverse":
+        return (run / "inverse_model.pt").exists()
+    return False
+
+
+def evaluation_figures(results: Path, task: str, run: Path) -> dict:
+    """Per (method, servo) of this run: success, SPL, and per-decision planning/localisation time."""
+    import numpy as np
+
+    from eval.common import read_jsonl
+    out = {}
+    for p in sorted((results / task).glob("*.jsonl")):
+        recs = read_jsonl(p)
+        if not recs or Path(recs[0].get("run", "")).resolve() != run.resolve():
+            continue
+        r0 = recs[0]
+        plan = np.concatenate([np.asarray(r.get("plan_ms_all", []), dtype=np.float64) for r in recs])
+        out[f"{r0['method']}--{r0['servo']}"] = {
+            "episodes": len(recs), "success": float(np.mean([r["success"] for r in recs])),
+            "spl": float(np.mean([r["spl"] for r in recs])),
+            "plan_ms_per_decision_median": float(np.median(plan)) if plan.size else None,
+            "plan_ms_per_decision_mean": float(plan.mean()) if plan.size else None,
+            "plan_ms_per_episode_mean": float(np.mean([r["plan_ms_episode"] for r in recs])),
+            "localise_ms_mean": float(np.mean([r["localise_ms"]["mean"] for r in recs])),
+            "n_nodes": r0.get("n_nodes")}
+    return out
+
+
+def run_size(args, frames: int) -> dict:
+    task, seed, w = args.task, args.seed, args.workers
+    data = ROOT / "data" / f"{task}-n{frames}-s{seed}"
+    run = ROOT / "runs" / task / f"scale-n{frames}-s{seed}"
+    results = ROOT / args.results
+    path = OUT / f"{task}-n{frames}-s{seed}.json"
+    rec = json.loads(path.read_text()) if path.exists() else {}
+    rec.update({"task": task, "frames": frames, "seed": seed, "workers": w, "cpus": os.cpu_count(),
+                "data": str(data.relative_to(ROOT)), "run": str(run.relative_to(ROOT))})
+    rec.setdefault("stages", {})
+    index = "hnsw" if frames >= args.hnsw_from else "flat"
+    py = sys.executable
+    cmds = {
+        "collect": [py, "collect/pointmass.py", "--task", task, "--n", str(frames), "--workers", str(w),
+                    "--out", str(data), "--seed", str(seed)],
+        "train": [py, "-m", "plan2vec.train", "--data", str(data), "--out", str(run), "--seed", str(seed),
+                  "--threads", str(w),
+                  "--graph.index", index, *args.train_args.split()],
+        "inverse": [py, "-m", "eval.inverse_model", "--data", str(data), "--out", str(run), "--threads", str(w)],
+        "evaluate": [py, "eval/closed_loop.py", "--task", task, "--data", str(data), "--run", str(run),
+                     "--seed", str(seed), "--methods", *args.methods, "--servos", "learned", "oracle",
+                     "--results", str(results), "--gifs", "0", "--threads", str(w),
+                     "--inverse-model", str(run / "inverse_model.pt")],
+    }
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for stage in args.stages:
+        have = rec["stages"].get(stage, {})
+        if have.get("rc") == 0 and _done(stage, data, run, results, task):
+            print(f"[scale] {task} n={frames} {stage}: done before ({have['seconds']} s)", flush=True)
+            continue
+        print(f"[scale] {task} n={frames} {stage}: {' '.join(cmds[stage][1:])}", flush=True)
+        m = measure(cmds[stage], OUT / "logs" / f"{task}-n{frames}-s{seed}-{stage}.log", args.sample_s, env)
+        if stage == "train" and (run / "summary.json").exists():
+            s = json.loads((run / "summary.json").read_text())
+            m["sub_seconds"] = s.get("seconds", {})
+            m["graph"] = {k: s.get("graph", {}).get(k) for k in ("n_nodes", "n_edges", "mean_degree")
+                          if isinstance(s.get("graph"), dict)}
+        if stage == "evaluate" and m["rc"] == 0:
+            m["methods"] = evaluation_figures(results, task, run)
+        rec["stages"][stage] = m
+        OUT.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(rec, indent=2) + "\n")
+        os.replace(tmp, path)
+        print(f"[scale] {task} n={frames} {stage}: {m['seconds']} s, rc {m['rc']}, peak RSS "
+              f"{m['peak_rss_gb_tree']} GB (tree), {m['peak_rss_gb_largest_process']} GB (largest)", flush=True)
+        if m["rc"] != 0:
+            raise SystemExit(f"error: stage {stage} failed (rc {m['rc']}); see {m['log']}")
+    return rec
+
+
+def table(task: str) -> str:
+    recs = sorted((json.loads(p.read_text()) for p in OUT.glob(f"{task}-n*-s*.json")),
+                  key=lambda r: (r["frames"], r["seed"]))
+    lines = [f"<!-- generated by `python bench/scale.py --task {task} --table-only` from leaderboard/scale/*.json -->",
+             "", f"### {task}", "",
+             "| frames | stage | wall s | peak RSS GB (tree) | peak RSS GB (largest process) | detail |",
+             "|---|---|---|---|---|---|"]
+    for r in recs:
+        for stage in STAGES:
+            m = r["stages"].get(stage)
+            if not m:
+                continue
+            detail = ""
+            if stage == "train" and m.get("sub_seconds"):
+                detail = ", ".join(f"{k} {v:.0f} s" for k, v in m["sub_seconds"].items() if isinstance(v, (int, float)))
+            if stage == "evaluate" and m.get("methods"):
+                detail = "; ".join(f"{k}: {v['success'] * 100:.0f} %, plan {v['plan_ms_per_decision_median']:.3g} ms"
+                                   for k, v in m["methods"].items() if v.get("plan_ms_per_decision_median") is not None)
+            lines.append(f"| {r['frames']} | {stage} | {m['seconds']:.0f} | {m['peak_rss_gb_tree']:.2f} | "
+                         f"{m['peak_rss_gb_largest_process']:.2f} | {detail} |")
+        total = sum(m["seconds"] for k, m in r["stages"].items() if k != "collect")
+        if r["stages"]:
+            lines.append(f"| {r['frames']} | **after collection** | **{total:.0f}** | | | train + inverse + evaluate |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", default="pointmaze-medium")
+    ap.add_argument("--frames", type=int, nargs="+", default=[1_000_000])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2, help="collection workers and torch threads of every stage")
+    ap.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
+    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument("--hnsw-from", type=int, default=200_000, help="graph index: hnsw from this many frames up")
+    ap.add_argument("--train-args", default="", help="extra arguments of `python -m plan2vec.train`, one string")
+    ap.add_argument("--results", default="results", help="results root of the evaluation stage")
+    ap.add_argument("--sample-s", type=float, default=0.2, help="seconds between samples of the tree's RSS")
+    ap.add_argument("--table-only", action="store_true", help="only rebuild the table from the JSON files")
+    args = ap.parse_args(argv)
+    if not args.table_only:
+        for n in args.frames:
+            run_size(args, n)
+    md = table(args.task)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"{args.task}.md").write_text(md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
