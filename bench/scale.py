@@ -12,10 +12,11 @@ Each stage runs as its own process, as a user would type it (the commands are in
 - evaluate: `python eval/closed_loop.py --task T --data DATA --run RUN --methods ... --servos learned oracle`
             on the task's test episodes (per decision: planning and localisation time from the records)
 
-Per stage: wall seconds, the peak RSS of the largest process (the kernel's ru_maxrss of the stage's
-process and its waited-for children) and of the whole process tree (summed RSS of the stage's process
-and every descendant, sampled from /proc every `--sample-s`): the collection's workers run side by
-side, so the tree's peak is the memory the stage needs. Writes `leaderboard/scale/<task>-n<N>-s<S>.json`
+Per stage: wall seconds; over the whole process tree (the stage's process and every descendant, sampled
+from /proc every `--sample-s`: the collection's workers run side by side) the peak anonymous RSS — the
+memory the stage allocates, where a full in-memory copy of the images would show — and the peak total
+RSS, which adds the file-backed pages of the memory-mapped data set read so far (the kernel reclaims
+them under pressure); and the kernel's ru_maxrss of the largest single process. Writes `leaderboard/scale/<task>-n<N>-s<S>.json`
 after each stage (resumable: a stage whose output and measurement exist is not run again) and the table
 `leaderboard/scale/<task>.md` over every size measured so far.
 """
@@ -53,25 +54,32 @@ def _children() -> dict[int, list[int]]:
     return kids
 
 
-def tree_rss(pid: int) -> int:
-    """Summed resident bytes of `pid` and all its descendants (0 for those that ended meanwhile)."""
-    kids, todo, total = _children(), [pid], 0
+def tree_rss(pid: int) -> tuple[int, int]:
+    """(anonymous, file-backed) resident bytes summed over `pid` and all its descendants (RssAnon and
+    RssFile of /proc/PID/status; a process that ended meanwhile adds 0). File-backed pages are the
+    memory-mapped data set as far as it has been read: the kernel drops them when memory is short."""
+    kids, todo, anon, file = _children(), [pid], 0, 0
     while todo:
         p = todo.pop()
         todo.extend(kids.get(p, []))
         try:
-            with open(f"/proc/{p}/statm") as f:
-                total += int(f.read().split()[1]) * PAGE
+            with open(f"/proc/{p}/status") as f:
+                for line in f:
+                    if line.startswith("RssAnon:"):
+                        anon += int(line.split()[1]) * 1024
+                    elif line.startswith("RssFile:") or line.startswith("RssShmem:"):
+                        file += int(line.split()[1]) * 1024
         except (OSError, IndexError, ValueError):
             pass
-    return total
+    return anon, file
 
 
 def measure(cmd: list[str], log: Path, sample_s: float = 0.2, env: dict | None = None) -> dict:
-    """Run `cmd` (stdout+stderr to `log`); wall seconds, exit code, peak RSS of the largest process and of
-    the process tree (GB)."""
+    """Run `cmd` (stdout+stderr to `log`); wall seconds, exit code and peak memory (GB): ru_maxrss of the
+    largest process (anonymous + file-backed), and over the process tree the peak anonymous RSS and the
+    peak total RSS (anonymous + file-backed pages of the memory-mapped data set)."""
     log.parent.mkdir(parents=True, exist_ok=True)
-    peak = [0]
+    peak = {"anon": 0, "total": 0}
     with open(log, "wb") as f:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, env=env)
@@ -79,7 +87,8 @@ def measure(cmd: list[str], log: Path, sample_s: float = 0.2, env: dict | None =
 
         def sample():
             while not done.is_set():
-                peak[0] = max(peak[0], tree_rss(proc.pid))
+                anon, file = tree_rss(proc.pid)
+                peak["anon"], peak["total"] = max(peak["anon"], anon), max(peak["total"], anon + file)
                 done.wait(sample_s)
 
         th = threading.Thread(target=sample, daemon=True)
@@ -91,7 +100,8 @@ def measure(cmd: list[str], log: Path, sample_s: float = 0.2, env: dict | None =
         proc.returncode = os.waitstatus_to_exitcode(status)
     return {"command": " ".join(cmd), "seconds": round(wall, 1), "rc": proc.returncode,
             "peak_rss_gb_largest_process": round(usage.ru_maxrss * 1024 / 1e9, 3),
-            "peak_rss_gb_tree": round(peak[0] / 1e9, 3), "log": str(log.relative_to(ROOT))}
+            "peak_anon_gb_tree": round(peak["anon"] / 1e9, 3), "peak_rss_gb_tree": round(peak["total"] / 1e9, 3),
+            "log": str(log.relative_to(ROOT))}
 
 
 def _done(stage: str, data: Path, run: Path, results: Path, task: str) -> bool:
@@ -171,8 +181,9 @@ def run_size(args, frames: int) -> dict:
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(rec, indent=2) + "\n")
         os.replace(tmp, path)
-        print(f"[scale] {task} n={frames} {stage}: {m['seconds']} s, rc {m['rc']}, peak RSS "
-              f"{m['peak_rss_gb_tree']} GB (tree), {m['peak_rss_gb_largest_process']} GB (largest)", flush=True)
+        print(f"[scale] {task} n={frames} {stage}: {m['seconds']} s, rc {m['rc']}, peak anonymous "
+              f"{m['peak_anon_gb_tree']} GB, peak RSS {m['peak_rss_gb_tree']} GB (process tree; "
+              f"{m['peak_rss_gb_largest_process']} GB largest process)", flush=True)
         if m["rc"] != 0:
             raise SystemExit(f"error: stage {stage} failed (rc {m['rc']}); see {m['log']}")
     return rec
@@ -183,8 +194,8 @@ def table(task: str) -> str:
                   key=lambda r: (r["frames"], r["seed"]))
     lines = [f"<!-- generated by `python bench/scale.py --task {task} --table-only` from leaderboard/scale/*.json -->",
              "", f"### {task}", "",
-             "| frames | stage | wall s | peak RSS GB (tree) | peak RSS GB (largest process) | detail |",
-             "|---|---|---|---|---|---|"]
+             "| frames | stage | wall s | peak anonymous GB | peak RSS GB (+ mapped data) | largest process GB | detail |",
+             "|---|---|---|---|---|---|---|"]
     for r in recs:
         for stage in STAGES:
             m = r["stages"].get(stage)
@@ -196,11 +207,11 @@ def table(task: str) -> str:
             if stage == "evaluate" and m.get("methods"):
                 detail = "; ".join(f"{k}: {v['success'] * 100:.0f} %, plan {v['plan_ms_per_decision_median']:.3g} ms"
                                    for k, v in m["methods"].items() if v.get("plan_ms_per_decision_median") is not None)
-            lines.append(f"| {r['frames']} | {stage} | {m['seconds']:.0f} | {m['peak_rss_gb_tree']:.2f} | "
-                         f"{m['peak_rss_gb_largest_process']:.2f} | {detail} |")
+            lines.append(f"| {r['frames']} | {stage} | {m['seconds']:.0f} | {m['peak_anon_gb_tree']:.2f} | "
+                         f"{m['peak_rss_gb_tree']:.2f} | {m['peak_rss_gb_largest_process']:.2f} | {detail} |")
         total = sum(m["seconds"] for k, m in r["stages"].items() if k != "collect")
         if r["stages"]:
-            lines.append(f"| {r['frames']} | **after collection** | **{total:.0f}** | | | train + inverse + evaluate |")
+            lines.append(f"| {r['frames']} | **after collection** | **{total:.0f}** | | | | train + inverse + evaluate |")
     return "\n".join(lines) + "\n"
 
 
