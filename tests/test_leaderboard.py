@@ -248,7 +248,7 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
     files = list(RECORDS.glob("*/*.jsonl.gz"))
     assert files, f"no committed records under {RECORDS}"
     build(RECORDS, tmp_path, n_boot=2000, boot_seed=0)
-    for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json"):
+    for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "comparisons.md"):
         assert (tmp_path / f).read_bytes() == (ROOT / "leaderboard" / f).read_bytes(), \
             f"leaderboard/{f} differs from a rebuild: run `python eval/leaderboard.py` and commit it"
 
@@ -300,3 +300,24 @@ def test_a_truncated_compressed_record_is_named(tmp_path):
     p.write_bytes(p.read_bytes()[:-20])
     with pytest.raises(ValueError, match=r"x.jsonl.gz: not a complete gzip file"):
         load_results(tmp_path)
+
+
+def test_paired_comparison_of_plan2vec_with_each_baseline(tmp_path):
+    """The difference is paired by (seed, episode): a method that fails exactly the episodes another
+    solves differs by the share of those episodes, with an interval from the joint bootstrap."""
+    from eval.leaderboard import comparisons
+    rng = np.random.default_rng(0)
+    ok_a = [True] * 30 + [False] * 10
+    ok_b = [True] * 20 + [False] * 20
+    for seed in (0, 1, 2):
+        write_jsonl(tmp_path / "pointmass-open" / f"a{seed}.jsonl",
+                    _records("pointmass-open", "plan2vec/greedy", "learned", seed, ok_a, rng))
+        write_jsonl(tmp_path / "pointmass-open" / f"b{seed}.jsonl",
+                    _records("pointmass-open", "hilp/greedy", "learned", seed, ok_b, rng))
+        write_jsonl(tmp_path / "pointmass-open" / f"c{seed}.jsonl",
+                    _records("pointmass-open", "dijkstra", "learned", seed, ok_a, rng))
+    comps = {c["b"]: c for c in comparisons(tmp_path, n_boot=500)}
+    h = comps["hilp/greedy"]
+    assert h["seeds"] == [0, 1, 2] and abs(h["success"]["mean"] - 25.0) < 1e-9  # 10 of 40 episodes
+    assert 0 < h["success"]["lo"] < 25 < h["success"]["hi"] and h["verdict"] == "ahead"
+    assert comps["dijkstra"]["verdict"] == "tie" and comps["dijkstra"]["success"]["mean"] == 0
