@@ -145,13 +145,36 @@ def shard_info(path: Path) -> dict | None:
         return None
 
 
+RELEASE_BYTES = 1 << 30  # memory-mapped bytes read between two releases of the mapped pages
+
+
 class _Concat:
-    """Read-only view that indexes a list of per-shard arrays as one array along axis 0."""
+    """Read-only view that indexes a list of per-shard arrays as one array along axis 0.
+
+    Memory-mapped parts: after every RELEASE_BYTES read, the pages mapped so far are released
+    (madvise DONTNEED: they stay in the page cache, a later read maps them again), so a sweep over a
+    data set larger than memory — encoding every frame of 1M — keeps the process's resident set small
+    instead of holding every page it has touched."""
 
     def __init__(self, parts: list[np.ndarray], offsets: np.ndarray):
         self._parts, self._off = parts, offsets
         self.shape = (int(offsets[-1]),) + parts[0].shape[1:]
         self.dtype = parts[0].dtype
+        self._read = 0
+
+    def release(self) -> None:
+        """Drop the mapped pages of every memory-mapped part from this process's resident set."""
+        import mmap
+        for p in self._parts:
+            m = getattr(p, "_mmap", None)
+            if m is not None and hasattr(m, "madvise"):
+                m.madvise(mmap.MADV_DONTNEED)
+        self._read = 0
+
+    def _count(self, nbytes: int) -> None:
+        self._read += nbytes
+        if self._read >= RELEASE_BYTES:
+            self.release()
 
     def __len__(self):
         return self.shape[0]
@@ -162,7 +185,9 @@ class _Concat:
             if not 0 <= i < self.shape[0]:
                 raise IndexError(idx)
             s = int(np.searchsorted(self._off, i, side="right") - 1)
-            return self._parts[s][i - self._off[s]]
+            out = np.array(self._parts[s][i - self._off[s]])
+            self._count(out.nbytes)
+            return out
         if isinstance(idx, slice):
             idx = np.arange(*idx.indices(self.shape[0]))
         idx = np.asarray(idx)
@@ -178,6 +203,7 @@ class _Concat:
         for k in np.unique(s):
             sel = order[s[order] == k]
             out[sel] = self._parts[k][flat[sel] - self._off[k]]
+        self._count(out.nbytes)
         return out.reshape(idx.shape + self.shape[1:])
 
     def __array__(self, dtype=None, copy=None):
