@@ -23,6 +23,7 @@ allowed alternative exists.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra as _csgraph_dijkstra
 
 from eval.common import single_query_threads
@@ -238,10 +239,12 @@ class ShortestPathPlanner(Planner):
         """Distances of every node to the goal node (one full Dijkstra), banned nodes left out."""
         W = self.W
         if self.banned:
-            keep = np.ones(W.shape[0])
-            keep[[b for b in self.banned if b != self.goal_node]] = 0.0
-            W = W.multiply(keep[None, :]).tocsr()  # no edge into a banned node: it is neither hop nor way
-            W.eliminate_zeros()
+            # no edge into a banned node (it is neither hop nor way): those edges cost inf, which Dijkstra
+            # never relaxes; one copy of the weights, the structure shared (no matrix rebuild at 1M nodes)
+            ban = np.zeros(W.shape[0], dtype=bool)
+            ban[[b for b in self.banned if b != self.goal_node]] = True
+            data = np.where(ban[W.indices], np.inf, W.data)
+            W = sp.csr_matrix((data, W.indices, W.indptr), shape=W.shape)
         self.searches += 1
         return _csgraph_dijkstra(W, directed=True, indices=self.goal_node)
 

@@ -191,6 +191,18 @@ def test_dijkstra_goes_round_a_wall_where_greedy_euclid_gets_stuck():
     assert greedy[-1] != goal  # Euclidean latents are not a cost-to-go in a maze
 
 
+def test_dijkstra_routes_round_banned_nodes_and_searches_only_when_bans_change():
+    g, _ = _grid_graph(5)
+    p = ShortestPathPlanner(g, "dijkstra", weight="hops")
+    p.begin(4)  # (0, 4): straight along the first row from node 0
+    assert p.next(0) == 1 and p.searches == 1
+    assert p.next(0) == 1 and p.searches == 1  # same bans: the episode's one search is reused
+    p.banned = {1}
+    assert p.next(0) == 5 and p.searches == 2  # round the banned node, after one more search
+    assert np.isinf(p.dist[1]) and p.dist[0] == 6  # down, along row 1, back up: 1 + 4 + 1 hops
+    assert g.adj[0, 1] == 1  # the graph itself is untouched
+
+
 def test_min_separation_chains_past_near_duplicates():
     g, z = _grid_graph()
     sep = lambda c, nodes: np.linalg.norm(z[np.asarray(nodes)] - z[c], axis=1)
