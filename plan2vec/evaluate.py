@@ -21,10 +21,19 @@ from plan2vec.planning_game import GraphTables, graph_planning_success
 EVAL_SEED = 12345  # fixed: every run of every method is scored on the same pairs of a graph
 
 
-def heldout_pairs(adj, candidates, n: int = 500, seed: int = EVAL_SEED, min_hops: int = 5, chunk: int = 64):
+def heldout_pairs(adj, candidates, n: int = 500, seed: int = EVAL_SEED, min_hops: int = 5, chunk: int = 64,
+                  max_cells: int = 16_000_000, large_goals: int = 8):
     """n (start, goal) pairs from `candidates` (node ids), connected and ≥ min_hops apart on the graph.
 
-    Returns (starts (n,), goals (n,), hops (n,) shortest-path hop counts). Deterministic in seed."""
+    The hop counts come from breadth-first searches from `chunk` starts at a time; each start keeps the
+    first valid of 8 goal candidates. On a large graph (chunk × N > `max_cells`) one call searches fewer
+    starts, so its (chunk, N) distance matrix stays within max_cells (128 MB: 64 starts over 1M nodes held
+    6.4 GB), and each start keeps up to `large_goals` valid goals of 8 × large_goals candidates (500 single-
+    goal searches over 1M nodes took 4 min). adj is the symmetric graph, searched as directed (no
+    symmetrised copy). Returns (starts (n,), goals (n,), hops (n,) hop counts). Deterministic in seed."""
+    large = adj.shape[0] * chunk > max_cells
+    per_start = large_goals if large else 1
+    chunk = max(1, max_cells // adj.shape[0]) if large else chunk
     rng = np.random.default_rng(seed)
     cand = np.unique(np.asarray(candidates, dtype=np.int64))
     if len(cand) < 2:
@@ -34,22 +43,30 @@ def heldout_pairs(adj, candidates, n: int = 500, seed: int = EVAL_SEED, min_hops
     while sum(len(s) for s in starts) < n and tries < 50:
         tries += 1
         s = rng.choice(cand, size=chunk)
-        d = shortest_path(adj, unweighted=True, directed=False, indices=s)  # (chunk, N) hops
-        g = rng.choice(cand, size=(chunk, 8))  # a few goal candidates per start; the first valid kept
+        d = shortest_path(adj, unweighted=True, directed=True, indices=s)  # (chunk, N) hops
+        g = rng.choice(cand, size=(chunk, 8 * per_start))  # goal candidates per start; the first valid kept
         h = np.take_along_axis(d, g, 1)
         ok = np.isfinite(h) & (h >= min_hops)
-        first = np.argmax(ok, 1)
-        has = ok[np.arange(chunk), first]
-        starts.append(s[has]); goals.append(g[np.arange(chunk), first][has]); hops.append(h[np.arange(chunk), first][has])
+        for _ in range(per_start):
+            first = np.argmax(ok, 1)
+            has = ok[np.arange(chunk), first]
+            starts.append(s[has]); goals.append(g[np.arange(chunk), first][has])
+            hops.append(h[np.arange(chunk), first][has])
+            ok[np.arange(chunk), first] = False
     starts, goals, hops = (np.concatenate(a)[:n] for a in (starts, goals, hops))
     if len(starts) < n:
         raise ValueError(f"found only {len(starts)} held-out pairs ≥ {min_hops} hops apart: is the graph connected?")
     return starts.astype(np.int64), goals.astype(np.int64), hops.astype(np.int64)
 
 
+MAX_LOCALISED = 5000  # validation frames localised into a graph without validation nodes (evenly spaced)
+
+
 def validation_nodes(graph_frames, val_frames, embeddings=None, local_metric=None, val_obs=None) -> tuple[np.ndarray, str]:
-    """Node ids of validation frames in the graph, or (when the graph holds none) their nearest nodes in
-    the local metric's embedding. val_obs: the validation observations, or a function returning them.
+    """Node ids of validation frames in the graph, or (when the graph holds none) the nearest nodes in the
+    local metric's embedding of at most MAX_LOCALISED validation frames, evenly spaced (held-out pairs
+    need a few hundred; localising all 100k validation frames of a 1M data set cost minutes and 1.2 GB).
+    val_obs: a function of the frame indices that returns their observations.
     Returns (nodes, how) with how ∈ {'validation nodes', 'localised'}."""
     pos = {int(f): i for i, f in enumerate(np.asarray(graph_frames))}
     nodes = np.array([pos[int(f)] for f in val_frames if int(f) in pos], dtype=np.int64)
@@ -58,7 +75,10 @@ def validation_nodes(graph_frames, val_frames, embeddings=None, local_metric=Non
     if embeddings is None or local_metric is None or val_obs is None:
         raise ValueError("the graph holds no validation frames; localising them needs the local metric")
     from plan2vec.graph import NeighbourIndex
-    q = local_metric.encode(val_obs() if callable(val_obs) else val_obs)
+    val_frames = np.asarray(val_frames)
+    if len(val_frames) > MAX_LOCALISED:
+        val_frames = val_frames[np.linspace(0, len(val_frames) - 1, MAX_LOCALISED).astype(np.int64)]
+    q = local_metric.encode(val_obs(val_frames))
     _, idx = NeighbourIndex(np.asarray(embeddings, dtype=np.float32)).search(q, 1)
     return np.unique(idx[:, 0]).astype(np.int64), "localised"
 
@@ -93,7 +113,7 @@ def evaluate_run(run, data=None, horizon: int = 50, pairs: int = 500, min_hops: 
     lm = LocalMetric.load(run / "local_metric.pt", "cpu")
     val = ds.frames("val")
     nodes, how = validation_nodes(graph.frames, val, graph.embeddings, lm,
-                                  lambda: np.asarray(dataset_observations(ds, lm.obs_kind)[val]))
+                                  lambda f: np.asarray(dataset_observations(ds, lm.obs_kind)[f]))
     tables = GraphTables(graph.adj)
     s, g, hops = heldout_pairs(graph.adj, nodes, pairs, EVAL_SEED, min_hops)
     out = {"pairs_from": how, "n_pairs": int(len(s)), "horizon": horizon, "optimal_hops_mean": float(hops.mean())}

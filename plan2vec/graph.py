@@ -363,7 +363,7 @@ def build_graph(ds, local_metric, cfg: GraphConfig | None = None, progress: bool
     frames = ds.frames(cfg.split)
     obs = dataset_observations(ds, local_metric.obs_kind)
     t0 = time.time()
-    emb = local_metric.encode(_Rows(obs, frames), batch_size=cfg.batch_size)
+    emb = local_metric.encode(_Rows(obs, frames), batch_size=cfg.batch_size, progress=progress, desc="graph: encode nodes")
     timings["encode_s"] = time.time() - t0
     g = build_graph_from_embeddings(emb, frames, ds.episode_id[frames], ds.step_index[frames], local_metric,
                                     cfg, timings)

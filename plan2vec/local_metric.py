@@ -205,13 +205,15 @@ class LocalMetric(nn.Module):
 
     # -- numpy API (the contract) ------------------------------------------------------------
     @torch.no_grad()
-    def encode(self, obs, batch_size: int = 512) -> np.ndarray:
+    def encode(self, obs, batch_size: int = 512, progress: bool = False, desc: str = "encode") -> np.ndarray:
         """(N, H, W, 3) uint8 images or (N, S) states (any array-like indexable by slices) → (N, D) float32."""
+        from tqdm import tqdm
         was = self.training
         self.eval()
         n = len(obs)
         out = np.empty((n, self.cfg.embed_dim), dtype=np.float32)
-        for i in range(0, n, batch_size):
+        for i in tqdm(range(0, n, batch_size), desc=desc, disable=not progress or n <= 20 * batch_size,
+                      dynamic_ncols=True, unit_scale=batch_size, unit="frame"):
             chunk = np.asarray(obs[i:i + batch_size])
             out[i:i + len(chunk)] = self.embed(self.prepare(chunk)).float().cpu().numpy()
         self.train(was)

@@ -366,7 +366,7 @@ def _stage_graph(cfg: TrainConfig, ds, lm, log):
         log(f"graph: {path} exists, reusing it")
         return Graph.load(path), 0.0
     t0 = time.time()
-    graph = build_graph(ds, lm, cfg.graph)
+    graph = build_graph(ds, lm, cfg.graph, progress=cfg.progress)
     graph.save(path)
     return graph, time.time() - t0
 
@@ -457,7 +457,7 @@ def train(cfg: TrainConfig) -> dict:
 
     # held-out pairs from validation episodes; games start and end at the other nodes
     val_nodes, how = validation_nodes(frames, ds.frames("val"), getattr(graph, "embeddings", None), lm,
-                                      lambda: _observations(ds, cfg.obs, ds.frames("val")))
+                                      lambda f: _observations(ds, cfg.obs, f))
     tables, cost_scale = _reward_tables(graph, ds, cfg.reward, cfg.game.max_degree)
     capped = int(np.diff(graph.adj.indptr).max()) > tables.max_degree
     eval_tables = GraphTables(graph.adj) if capped else tables  # success is scored on the whole graph

@@ -265,3 +265,19 @@ def test_value_map_goals_lie_in_free_space(task):
         assert len(np.unique(g.round(3), axis=0)) == 9
     finally:
         env.close()
+
+
+def test_heldout_pairs_on_a_large_graph_bound_the_search_matrix(small_ds, state_graph):
+    """Above max_cells the pairs come from fewer searches (several goals per start); every pair is still
+    connected, ≥ min_hops apart, with its exact hop count."""
+    from scipy.sparse.csgraph import shortest_path
+    val = small_ds.frames("val")
+    n = state_graph.adj.shape[0]
+    s, g, hops = heldout_pairs(state_graph.adj, val, n=120, min_hops=5, max_cells=4 * n)
+    assert len(s) == 120 and (hops >= 5).all()
+    assert len(np.unique(s)) < 40  # several goals per start (about 120 / 8 starts)
+    d = shortest_path(state_graph.adj, unweighted=True, directed=False, indices=np.unique(s))
+    row = {int(a): i for i, a in enumerate(np.unique(s))}
+    assert all(d[row[int(a)], b] == h for a, b, h in zip(s, g, hops))
+    small = heldout_pairs(state_graph.adj, val, n=120, min_hops=5)  # the small-graph rule: one goal per start
+    assert len(np.unique(small[0])) > 80
