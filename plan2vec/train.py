@@ -148,6 +148,46 @@ def _atomic_torch(path: Path, obj) -> None:
     atomic.torch_save(obj, path)
 
 
+LAZY_CACHE_FROM = 200_000  # nodes: from here up the target latents are computed for the nodes an epoch reads
+
+
+class LazyLatents:
+    """φ_target of graph nodes, computed the first time an epoch reads them (rows of an (N, d) array).
+
+    An epoch's games and Bellman targets read the neighbourhoods of a few thousand nodes — about a sixth
+    of a 1M-node graph — so refreshing all N rows every epoch dominated value iteration there (85 % of
+    its time, 5 steps/s at 1M nodes). `reset()` starts an epoch; indexing computes what is missing in one
+    batch; np.asarray (the periodic evaluation) completes every row."""
+
+    def __init__(self, fn, n: int, d: int):
+        self.fn, self.shape, self.dtype = fn, (n, d), np.dtype(np.float32)
+        self.z = np.empty((n, d), dtype=np.float32)
+        self.have = np.zeros(n, dtype=bool)
+        self.computed = 0  # rows computed since construction (a figure for the bench)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def reset(self) -> None:
+        self.have[:] = False
+
+    def _fill(self, ids: np.ndarray) -> None:
+        miss = np.unique(ids[~self.have[ids]])
+        if miss.size:
+            self.z[miss] = self.fn(miss)
+            self.have[miss] = True
+            self.computed += int(miss.size)
+
+    def __getitem__(self, idx):
+        idx = np.asarray(idx)
+        self._fill(idx.reshape(-1).astype(np.int64))
+        return self.z[idx]
+
+    def __array__(self, dtype=None, copy=None):
+        self._fill(np.arange(self.shape[0]))
+        return self.z if dtype is None else self.z.astype(dtype)
+
+
 def _load_average() -> list[float] | None:
     try:
         return [round(v, 2) for v in os.getloadavg()]
@@ -211,9 +251,17 @@ class ValueIteration:
         return (self.target if target else self.net).embed_precomputed(self.node_inputs)
 
     # -- pieces ------------------------------------------------------------------------------
-    def refresh_cache(self) -> np.ndarray:
-        """z = φ_target of every node (the games and the Bellman targets read this)."""
-        self.cache = self.node_latents(target=True)
+    def refresh_cache(self):
+        """z = φ_target of every node (the games and the Bellman targets read this); from LAZY_CACHE_FROM
+        nodes up, a LazyLatents that computes the rows this epoch reads."""
+        n = len(self.node_inputs)
+        if n < LAZY_CACHE_FROM:
+            self.cache = self.node_latents(target=True)
+        else:
+            if not isinstance(self.cache, LazyLatents):
+                self.cache = LazyLatents(lambda ids: self.target.embed_precomputed(self.node_inputs[ids]),
+                                         n, self.net.latent_dim)
+            self.cache.reset()
         return self.cache
 
     def play_round(self) -> dict:

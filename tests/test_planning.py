@@ -281,3 +281,23 @@ def test_heldout_pairs_on_a_large_graph_bound_the_search_matrix(small_ds, state_
     assert all(d[row[int(a)], b] == h for a, b, h in zip(s, g, hops))
     small = heldout_pairs(state_graph.adj, val, n=120, min_hops=5)  # the small-graph rule: one goal per start
     assert len(np.unique(small[0])) > 80
+
+
+def test_lazy_target_latents_equal_the_full_refresh(small_ds, state_graph, pairs, monkeypatch):
+    """Above LAZY_CACHE_FROM nodes an epoch computes only the target latents it reads: the rows equal
+    the full refresh's, the games read a fraction of the nodes, and training runs on them."""
+    import plan2vec.train as tr
+    vi = _vi(small_ds, state_graph, pairs, updates=60)
+    full = vi.refresh_cache().copy()
+    monkeypatch.setattr(tr, "LAZY_CACHE_FROM", 0)
+    lazy = vi.refresh_cache()
+    assert isinstance(lazy, tr.LazyLatents)
+    idx = np.array([[0, 5], [7, 5]])
+    np.testing.assert_allclose(lazy[idx], full[idx], rtol=1e-5, atol=1e-6)
+    vi.play_round()
+    read = int(lazy.have.sum())
+    assert 0 < read < len(full)  # a game round reads part of the graph
+    np.testing.assert_allclose(np.asarray(lazy), full, rtol=1e-5, atol=1e-6)  # evaluation completes it
+    for _ in range(3):
+        row = vi.run_epoch()
+    assert np.isfinite(row["loss"]) and vi.step == 30
