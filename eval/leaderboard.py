@@ -145,12 +145,14 @@ class NoRecords(SystemExit):
 
 
 def row_key(rec: dict) -> tuple:
-    """What makes two results one row (differing only in seed): read from the record's identity."""
+    """What makes two results one row (differing only in seed): read from the record's identity, and the
+    data-set size (a method at 100k and at 1M frames is two rows)."""
     ident = rec.get("identity") or {}
     rep = ident.get("representation") or {}
     return (rec["task"], rec["method"], rec["servo"], rec.get("ablation", "default"), rep.get("config_hash"),
             json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
-            rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"))
+            rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"),
+            rec.get("data_frames"))
 
 
 def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
@@ -183,7 +185,7 @@ def _sorted_set(values) -> list:
 
 
 def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
-    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set = key
+    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set, _frames = key
     seeds = sorted(by_seed)
     allrecs = [r for s in seeds for r in by_seed[s]]
     r0 = allrecs[0]
@@ -242,13 +244,13 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
     by_key = load_results(results)
     groups: dict[tuple, dict[str, dict[int, list[dict]]]] = defaultdict(dict)
     for key, by_seed in by_key.items():
-        task, method, sv, abl, _, _, proto, fp, ep_set = key
+        task, method, sv, abl, _, _, proto, fp, ep_set, frames = key
         if sv == servo and abl == "default" and ep_set == "test":
-            if method in groups[(task, proto, fp)]:
+            if method in groups[(task, proto, fp, frames)]:
                 raise ValueError(f"{task}: two {method} rows of one protocol; comparisons need one")
-            groups[(task, proto, fp)][method] = by_seed
+            groups[(task, proto, fp, frames)][method] = by_seed
     out = []
-    for (task, proto, fp), methods in sorted(groups.items()):
+    for (task, proto, fp, frames), methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
         if a_method not in methods:
             continue
         A = methods[a_method]
@@ -259,7 +261,8 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
             seeds = sorted(set(A) & set(B))
             if not seeds:
                 continue
-            row = {"task": task, "a": a_method, "b": b, "servo": servo, "seeds": seeds, "protocol_hash": proto}
+            row = {"task": task, "a": a_method, "b": b, "servo": servo, "seeds": seeds, "protocol_hash": proto,
+                   "data_frames": frames}
             for m in ("success", "spl"):
                 diffs = []
                 for sd in seeds:
@@ -284,12 +287,12 @@ def comparisons_markdown(comps: list[dict], meta: dict) -> str:
              "rows have. 'ahead'/'behind': the success interval excludes 0; 'tie': the same outcome on every "
              "episode of every seed.", ""]
     for task in sorted({c["task"] for c in comps}):
-        lines += [f"### {task}", "", "| vs | success Δ | SPL Δ | verdict | seeds |", "|---|---|---|---|---|"]
+        lines += [f"### {task}", "", "| vs | success Δ | SPL Δ | verdict | seeds | frames |", "|---|---|---|---|---|---|"]
         for c in comps:
             if c["task"] == task:
                 f = lambda v: f"{v['mean']:+.0f} [{v['lo']:+.0f}, {v['hi']:+.0f}]"
                 lines.append(f"| {c['b']} | {f(c['success'])} | {f(c['spl'])} | {c['verdict']} | "
-                             f"{','.join(map(str, c['seeds']))} |")
+                             f"{','.join(map(str, c['seeds']))} | {c['data_frames']} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -316,19 +319,23 @@ def _has_improvement(task: str) -> bool:
         return True
 
 
+def row_label(r: dict, rs: list[dict]) -> str:
+    """A row's label among the rows `rs` of its table: the method, plus the data-set size where the method
+    appears at several, the protocol hash where under several protocols (e.g. another success radius),
+    and the representation config hash where with several configs."""
+    same = [q for q in rs if (q["method"], q["servo"], q.get("ablation")) == (r["method"], r["servo"], r.get("ablation"))]
+    label = r["method"]
+    if len({tuple(q.get("data_frames") or ()) for q in same}) > 1:
+        label += f" ({','.join(map(str, r.get('data_frames') or ()))} frames)"
+    if len({q.get("protocol_hash") for q in same}) > 1:
+        label += f" (protocol {str(r.get('protocol_hash'))[:8]})"
+    if len({q.get("representation_config_hash") for q in same}) > 1:
+        label += f" (config {str(r.get('representation_config_hash'))[:8]})"
+    return label
+
+
 def _labels(rs: list[dict]) -> dict[int, str]:
-    """Row labels: the method, plus the protocol hash where one method appears under several protocols
-    (e.g. another success radius), plus the representation config hash where it has several configs."""
-    out = {}
-    for i, r in enumerate(rs):
-        same = [q for q in rs if (q["method"], q["servo"], q["ablation"]) == (r["method"], r["servo"], r["ablation"])]
-        label = r["method"]
-        if len({q["protocol_hash"] for q in same}) > 1:
-            label += f" (protocol {str(r['protocol_hash'])[:8]})"
-        if len({q["representation_config_hash"] for q in same}) > 1:
-            label += f" (config {str(r['representation_config_hash'])[:8]})"
-        out[i] = label
-    return out
+    return {i: row_label(r, rs) for i, r in enumerate(rs)}
 
 
 def markdown(rows: list[dict], meta: dict) -> str:

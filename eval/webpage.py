@@ -81,21 +81,17 @@ def why(rec: dict) -> str:
 
 
 def _label(r: dict, rs: list[dict]) -> str:
-    """The leaderboard's row label: the method, plus protocol / config hash where the method has several."""
-    same = [q for q in rs if (q["method"], q["servo"], q.get("ablation")) == (r["method"], r["servo"], r.get("ablation"))]
-    label = r["method"]
-    if len({q.get("protocol_hash") for q in same}) > 1:
-        label += f" (protocol {str(r.get('protocol_hash'))[:8]})"
-    if len({q.get("representation_config_hash") for q in same}) > 1:
-        label += f" (config {str(r.get('representation_config_hash'))[:8]})"
-    return label
+    """The leaderboard's row label (eval.leaderboard.row_label)."""
+    from eval.leaderboard import row_label
+    return row_label(r, rs)
 
 
 def row_key_of(row: dict) -> tuple:
     """The eval.leaderboard.row_key of the records an aggregated row was built from."""
     return (row["task"], row["method"], row["servo"], row.get("ablation", "default"),
             row.get("representation_config_hash"), json.dumps(row.get("planner_settings") or {}, sort_keys=True),
-            row.get("protocol_hash"), row.get("episodes_fingerprint"), row.get("episode_set", "test"))
+            row.get("protocol_hash"), row.get("episodes_fingerprint"), row.get("episode_set", "test"),
+            (row.get("data_frames") or [None])[0])
 
 
 def result_files(results: Path) -> dict[str, Path]:
