@@ -73,9 +73,21 @@ class LocalMetricRep(Representation):
 
         self.lm = load_checked(LocalMetric.load, Path(run) / "local_metric.pt", device)
         self.latent_dim = int(self.lm.cfg.embed_dim)
+        self.run = Path(run)
 
     def encode(self, images: np.ndarray) -> np.ndarray:
         return self.lm.encode(images)
+
+    def node_latents(self, frames) -> np.ndarray | None:
+        """e(x) of the graph's nodes is stored in RUN/graph.npz (the graph was built from it): no second
+        pass over the images (2 min at 900k nodes)."""
+        path = self.run / "graph.npz"
+        if not path.exists():
+            return None
+        with np.load(path, allow_pickle=False) as z:
+            if "embeddings" not in z.files or "frames" not in z.files or not np.array_equal(z["frames"], frames):
+                return None
+            return np.asarray(z["embeddings"], dtype=np.float32)
 
     def distance(self, z: np.ndarray, goal: np.ndarray) -> np.ndarray:
         z = np.asarray(z, np.float32)

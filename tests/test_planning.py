@@ -223,6 +223,10 @@ def test_cli_image_run_writes_the_run_folder_contract(small_ds, tmp_path):
     gm = GlobalMetric.load(run / "global_metric.pt", "cpu")  # φ of images on its own, as eval/ uses it
     idx = np.arange(0, graph.n_nodes, max(1, graph.n_nodes // 16))
     np.testing.assert_allclose(gm.embed(small_ds.images[graph.frames[idx]]), z[idx], rtol=1e-4, atol=1e-4)
+    from plan2vec.reps import LocalMetricRep  # e(x) of the nodes comes from graph.npz: the encoder's own output
+    lm_rep = LocalMetricRep(run, "cpu")
+    np.testing.assert_array_equal(lm_rep.node_latents(graph.frames)[idx], lm_rep.encode(small_ds.images[graph.frames[idx]]))
+    assert lm_rep.node_latents(graph.frames[:-1]) is None  # other nodes: encoded by the evaluation instead
     summary = json.loads((run / "summary.json").read_text())
     gps = summary["graph_planning_success"]
     assert 0 <= gps["success"] <= 1 and gps["n_pairs"] == 100 and summary["steps"] == 30
