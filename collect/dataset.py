@@ -145,7 +145,8 @@ def shard_info(path: Path) -> dict | None:
         return None
 
 
-RELEASE_BYTES = 1 << 30  # memory-mapped bytes read between two releases of the mapped pages
+RELEASE_BYTES = 1 << 30  # memory-mapped bytes mapped between two releases of the mapped pages
+FAULT_AROUND = 64 << 10  # a page fault on a file mapping maps up to 64 KiB around it (Linux fault-around)
 
 
 class _Concat:
@@ -186,7 +187,7 @@ class _Concat:
                 raise IndexError(idx)
             s = int(np.searchsorted(self._off, i, side="right") - 1)
             out = np.array(self._parts[s][i - self._off[s]])
-            self._count(out.nbytes)
+            self._count(max(out.nbytes, FAULT_AROUND))
             return out
         if isinstance(idx, slice):
             idx = np.arange(*idx.indices(self.shape[0]))
@@ -203,7 +204,9 @@ class _Concat:
         for k in np.unique(s):
             sel = order[s[order] == k]
             out[sel] = self._parts[k][flat[sel] - self._off[k]]
-        self._count(out.nbytes)
+        # scattered frames map more than they read (fault-around); a slice maps what it reads
+        self._count(out.nbytes if flat.size < 2 or (np.diff(flat) == 1).all()
+                    else max(out.nbytes, flat.size * FAULT_AROUND))
         return out.reshape(idx.shape + self.shape[1:])
 
     def __array__(self, dtype=None, copy=None):
