@@ -61,27 +61,43 @@ def _segment_free(env, a: np.ndarray, b: np.ndarray, n: int = 8) -> np.ndarray:
     return ok
 
 
+KDTREE_FROM = 200_000  # keys: from here up a k-d tree (an exact flat search of every node is O(N²))
+
+
 class StateIndex:
-    """Nearest node by ground-truth state (exact env.state_distance among faiss L2 candidates)."""
+    """Nearest node by ground-truth state (exact env.state_distance among L2 candidates on the key).
+
+    Candidates come from an exact faiss flat index, or from KDTREE_FROM keys up from a scipy k-d tree
+    (also exact: the ground-truth graph of 900k point-maze nodes queries every node, which the flat index
+    does in O(N²) — minutes — and the tree in seconds)."""
 
     def __init__(self, env, states: np.ndarray):
-        import faiss
-
         self.env, self.states = env, np.asarray(states, dtype=np.float64)
         key = _key(env, self.states)
         mir = _mirror(env, key)
         self.n = len(key)
         allk = key if mir is None else np.concatenate([key, mir])
-        self.index = faiss.IndexFlatL2(allk.shape[1])
-        self.index.add(allk)
+        self.ntotal = len(allk)
+        if self.ntotal >= KDTREE_FROM:
+            from scipy.spatial import cKDTree
+            self.tree, self.index = cKDTree(allk), None
+        else:
+            import faiss
+            self.tree, self.index = None, faiss.IndexFlatL2(allk.shape[1])
+            self.index.add(allk)
         self._key_of = lambda s: _key(env, np.atleast_2d(s))
 
     def candidates(self, states: np.ndarray, k: int) -> np.ndarray:
         """(M, k') candidate nodes by L2 on the key (both orientations for the rope; -1 = none)."""
-        kk = min(self.index.ntotal, k * (2 if self.index.ntotal > self.n else 1))
+        kk = min(self.ntotal, k * (2 if self.ntotal > self.n else 1))
+        q = self._key_of(np.asarray(states, dtype=np.float64))
+        if self.tree is not None:
+            _, idx = self.tree.query(q, k=kk, workers=1)
+            idx = np.asarray(idx, dtype=np.int64).reshape(len(q), kk)
+            return np.where(idx < self.ntotal, idx % self.n, -1)
         if len(states) == 1:
             single_query_threads()
-        _, idx = self.index.search(self._key_of(np.asarray(states, dtype=np.float64)), kk)
+        _, idx = self.index.search(q, kk)
         return np.where(idx >= 0, idx % self.n, -1)
 
     def search(self, states: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

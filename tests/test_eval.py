@@ -426,3 +426,19 @@ def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
     timing = json.loads((task / "closed_loop--seed0.timing.json").read_text())
     assert {"collect", "train", "rep:vae", "inverse_model", "evaluate"} <= set(timing["seconds"])
     assert "| plan2vec/greedy | learned |" in out.stdout
+
+
+def test_the_ground_truth_graph_is_the_same_from_the_k_d_tree(open_ds, monkeypatch):
+    """Large data sets build the oracle graph with a k-d tree instead of a flat O(N²) search: the same
+    edges but for near-ties of the 17th candidate (faiss ranks in float32: 40 of 84 670 entries here)
+    and the same nearest nodes for a query."""
+    import eval.oracle_graph as og
+    env = sim.make("pointmass-open")
+    frames = open_ds.frames("train")
+    flat = ground_truth_graph(env, open_ds, frames)
+    monkeypatch.setattr(og, "KDTREE_FROM", 0)
+    tree = ground_truth_graph(env, open_ds, frames)
+    assert tree.state_index.tree is not None and flat.state_index.tree is None
+    assert (flat.adj != tree.adj).nnz <= 1e-3 * flat.adj.nnz and flat.adj.nnz > 10 * len(frames)
+    q = open_ds.states[frames[:50]] + 0.003
+    np.testing.assert_array_equal(flat.state_index.search(q, 3)[1], tree.state_index.search(q, 3)[1])
