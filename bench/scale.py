@@ -104,26 +104,28 @@ def measure(cmd: list[str], log: Path, sample_s: float = 0.2, env: dict | None =
             "log": str(log.relative_to(ROOT))}
 
 
-def _done(stage: str, data: Path, run: Path, results: Path, task: str) -> bool:
+def _done(stage: str, data: Path, run: Path, results: Path, task: str, have_files=()) -> bool:
     if stage == "collect":
         return (data / "meta.json").exists()
     if stage == "train":
         return (run / "summary.json").exists()
     if stage == "inverse":
         return (run / "inverse_model.pt").exists()
-    return False
+    return any(Path(p).exists() for p in have_files)
 
 
 def evaluation_figures(results: Path, task: str, run: Path) -> dict:
-    """Per (method, servo) of this run: success, SPL, and per-decision planning/localisation time."""
+    """Per (method, servo) of this run: success, SPL, and per-decision planning/localisation time; and the
+    result files they were read from."""
     import numpy as np
 
     from eval.common import read_jsonl
-    out = {}
+    out, files = {}, []
     for p in sorted((results / task).glob("*.jsonl")):
         recs = read_jsonl(p)
         if not recs or Path(recs[0].get("run", "")).resolve() != run.resolve():
             continue
+        files.append(str(p))
         r0 = recs[0]
         plan = np.concatenate([np.asarray(r.get("plan_ms_all", []), dtype=np.float64) for r in recs])
         out[f"{r0['method']}--{r0['servo']}"] = {
@@ -134,7 +136,18 @@ def evaluation_figures(results: Path, task: str, run: Path) -> dict:
             "plan_ms_per_episode_mean": float(np.mean([r["plan_ms_episode"] for r in recs])),
             "localise_ms_mean": float(np.mean([r["localise_ms"]["mean"] for r in recs])),
             "n_nodes": r0.get("n_nodes")}
-    return out
+    return out, files
+
+
+def _train_figures(m: dict, run: Path) -> None:
+    """The training's own figures from RUN/summary.json: sub-stage seconds, graph size and quality."""
+    if not (run / "summary.json").exists():
+        return
+    s = json.loads((run / "summary.json").read_text())
+    m["sub_seconds"] = s.get("seconds", {})
+    rep = s.get("graph_report") or {}
+    m["graph"] = {k: rep.get(k) for k in ("n_nodes", "n_edges", "edge_precision", "wall_crossing_edges", "components")}
+    m["graph_planning_success"] = (s.get("graph_planning_success") or {}).get("success")
 
 
 def run_size(args, frames: int) -> dict:
@@ -164,18 +177,17 @@ def run_size(args, frames: int) -> dict:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     for stage in args.stages:
         have = rec["stages"].get(stage, {})
-        if have.get("rc") == 0 and _done(stage, data, run, results, task):
+        if have.get("rc") == 0 and _done(stage, data, run, results, task, have.get("result_files", ())):
             print(f"[scale] {task} n={frames} {stage}: done before ({have['seconds']} s)", flush=True)
+            if stage == "train":
+                _train_figures(have, run)
             continue
         print(f"[scale] {task} n={frames} {stage}: {' '.join(cmds[stage][1:])}", flush=True)
         m = measure(cmds[stage], OUT / "logs" / f"{task}-n{frames}-s{seed}-{stage}.log", args.sample_s, env)
-        if stage == "train" and (run / "summary.json").exists():
-            s = json.loads((run / "summary.json").read_text())
-            m["sub_seconds"] = s.get("seconds", {})
-            m["graph"] = {k: s.get("graph", {}).get(k) for k in ("n_nodes", "n_edges", "mean_degree")
-                          if isinstance(s.get("graph"), dict)}
+        if stage == "train":
+            _train_figures(m, run)
         if stage == "evaluate" and m["rc"] == 0:
-            m["methods"] = evaluation_figures(results, task, run)
+            m["methods"], m["result_files"] = evaluation_figures(results, task, run)
         rec["stages"][stage] = m
         OUT.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
@@ -203,7 +215,14 @@ def table(task: str) -> str:
                 continue
             detail = ""
             if stage == "train" and m.get("sub_seconds"):
-                detail = ", ".join(f"{k} {v:.0f} s" for k, v in m["sub_seconds"].items() if isinstance(v, (int, float)))
+                detail = ", ".join(f"{k} {v:.0f} s" for k, v in m["sub_seconds"].items()
+                                   if isinstance(v, (int, float)) and k != "total_this_session")
+                g = m.get("graph") or {}
+                if g.get("n_nodes"):
+                    detail += (f"; {g['n_nodes']} nodes, {g['n_edges']} edges, precision {g['edge_precision']:.3f}, "
+                               f"{g['wall_crossing_edges']} wall-crossing")
+                if m.get("graph_planning_success") is not None:
+                    detail += f"; graph planning success {m['graph_planning_success']:.2f}"
             if stage == "evaluate" and m.get("methods"):
                 detail = "; ".join(f"{k}: {v['success'] * 100:.0f} %, plan {v['plan_ms_per_decision_median']:.3g} ms"
                                    for k, v in m["methods"].items() if v.get("plan_ms_per_decision_median") is not None)
