@@ -61,6 +61,7 @@ def _segment_free(env, a: np.ndarray, b: np.ndarray, n: int = 8) -> np.ndarray:
     return ok
 
 
+PAIR_CHUNK = 500_000  # candidate pairs per distance and segment test
 KDTREE_FROM = 200_000  # keys: from here up a k-d tree (an exact flat search of every node is O(N²))
 
 
@@ -142,10 +143,16 @@ def ground_truth_graph(env, ds, frames: np.ndarray | None = None) -> GraphView:
     pair = np.unique(a * n + b)
     a, b = pair // n, pair % n
     temporal = np.isin(pair, np.minimum(ta, tb) * n + np.maximum(ta, tb))
-    d = np.asarray(env.state_distance(states[a], states[b]), dtype=np.float64).reshape(-1)
-    keep = (d < radius) | temporal
-    if _is_pointmass(env):
-        keep &= _segment_free(env, states[a], states[b])
+    # in chunks of pairs: the segment test holds (pairs, 8 points) arrays per wall (GBs at 8M pairs)
+    d = np.empty(len(a), dtype=np.float64)
+    keep = np.empty(len(a), dtype=bool)
+    for s in range(0, len(a), PAIR_CHUNK):
+        sa, sb = states[a[s:s + PAIR_CHUNK]], states[b[s:s + PAIR_CHUNK]]
+        d[s:s + PAIR_CHUNK] = np.asarray(env.state_distance(sa, sb), dtype=np.float64).reshape(-1)
+        k = (d[s:s + PAIR_CHUNK] < radius) | temporal[s:s + PAIR_CHUNK]
+        if _is_pointmass(env):
+            k &= _segment_free(env, sa, sb)
+        keep[s:s + PAIR_CHUNK] = k
     a, b, d = a[keep], b[keep], d[keep]
     w = d + HOP_COST * radius
     adj = sp.coo_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
