@@ -112,7 +112,7 @@ def _done(stage: str, data: Path, run: Path, results: Path, task: str, have_file
         return (run / "summary.json").exists()
     if stage == "inverse":
         return (run / "inverse_model.pt").exists()
-    return any(Path(p).exists() for p in have_files)
+    return bool(have_files) and all((ROOT / p).exists() for p in have_files)
 
 
 def evaluation_figures(results: Path, task: str, run: Path) -> dict:
@@ -190,16 +190,22 @@ def run_size(args, frames: int) -> dict:
         if stage == "evaluate" and m["rc"] == 0:
             m["methods"], m["result_files"] = evaluation_figures(results, task, run)
         rec["stages"][stage] = m
-        OUT.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(rec, indent=2) + "\n")
-        os.replace(tmp, path)
+        _write(path, rec)
         print(f"[scale] {task} n={frames} {stage}: {m['seconds']} s, rc {m['rc']}, peak anonymous "
               f"{m['peak_anon_gb_tree']} GB, peak RSS {m['peak_rss_gb_tree']} GB (process tree; "
               f"{m['peak_rss_gb_largest_process']} GB largest process)", flush=True)
         if m["rc"] != 0:
             raise SystemExit(f"error: stage {stage} failed (rc {m['rc']}); see {m['log']}")
+    _write(path, rec)
     return rec
+
+
+def _write(path: Path, rec: dict) -> None:
+    """Atomically (temporary name, then rename): a kill never leaves half a file."""
+    OUT.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(rec, indent=2) + "\n")
+    os.replace(tmp, path)
 
 
 def table(task: str) -> str:
