@@ -185,6 +185,8 @@ def run_size(args, frames: int) -> dict:
             continue
         print(f"[scale] {task} n={frames} {stage}: {' '.join(cmds[stage][1:])}", flush=True)
         m = measure(cmds[stage], OUT / "logs" / f"{task}-n{frames}-s{seed}-{stage}.log", args.sample_s, env)
+        from collect.provenance import code_version
+        m["code_version"] = code_version()
         if stage == "train":
             _train_figures(m, run)
         if stage == "evaluate" and m["rc"] == 0:
