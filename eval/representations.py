@@ -28,6 +28,19 @@ from plan2vec.representation import (INFO_FILE, CheckedRepresentation, Represent
 _OUTSIDE: dict[str, str] = {}
 # graph-run config keys that do not change what is learned
 _GRAPH_RUN_NON_SEMANTIC = ("data", "out", "resume", "device", "threads", "figures", "progress")
+# and at every level of the config: the seeds (a seed is the identity's own field, so the seeds of one
+# setting are one row) and how to run (threads, device)
+_GRAPH_RUN_NESTED_NON_SEMANTIC = ("seed", "device", "threads", "progress")
+
+
+def graph_run_semantic_config(cfg: dict) -> dict:
+    """The part of a graph run's config.json `config` that says what is learned: paths, resume, figures
+    and progress left out at the top, seeds and run settings at every level."""
+    def strip(d):
+        return {k: strip(v) if isinstance(v, dict) else v for k, v in d.items() if k not in _GRAPH_RUN_NESTED_NON_SEMANTIC}
+    return strip({k: v for k, v in cfg.items() if k not in _GRAPH_RUN_NON_SEMANTIC})
+
+
 _GRAPH_RUN_FILES = {"plan2vec": ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy"),
                     "local-metric": ("local_metric.pt", "graph.npz")}
 
@@ -138,7 +151,7 @@ def _check_trained(spec, folder: Path, ds, n: int = 4) -> None:
 
 def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
     cfg = (models.config or {}).get("config", {})
-    sem = {k: v for k, v in cfg.items() if k not in _GRAPH_RUN_NON_SEMANTIC}
+    sem = graph_run_semantic_config(cfg)
     h = hashlib.sha256()
     for f in _GRAPH_RUN_FILES[name]:
         p = Path(run_dir) / f

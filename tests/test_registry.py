@@ -229,3 +229,17 @@ def test_a_layout_registered_without_the_pointmass_prefix_runs_the_whole_loop(tm
         assert np.mean([r["success"] for r in oracle]) >= 2 / 3
     finally:
         sim.unregister("corridor-test")
+
+
+def test_graph_run_config_hash_leaves_out_seeds_and_run_settings():
+    """Seeds of one setting are one row: the graph run's semantic config drops the seeds and the thread,
+    device and progress settings at every level, and keeps what is learned."""
+    from eval.representations import graph_run_semantic_config
+    a = {"data": "d0", "out": "r0", "seed": 0, "threads": 1, "reward": "binary", "latent_dim": 8,
+         "local_metric": {"seed": 0, "threads": 2, "device": "auto", "steps": 1500}, "graph": {"threads": 2, "k": 64}}
+    b = {"data": "d1", "out": "r1", "seed": 1, "threads": 2, "reward": "binary", "latent_dim": 8,
+         "local_metric": {"seed": 1, "threads": 2, "device": "cpu", "steps": 1500}, "graph": {"threads": 1, "k": 64}}
+    assert graph_run_semantic_config(a) == graph_run_semantic_config(b)
+    c = {**b, "graph": {"threads": 1, "k": 32}}
+    assert graph_run_semantic_config(c) != graph_run_semantic_config(b)
+    assert graph_run_semantic_config(a)["local_metric"] == {"steps": 1500}
