@@ -242,41 +242,38 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
     both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
     bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
     by_key = load_results(results)
-    groups: dict[tuple, dict[str, dict[int, list[dict]]]] = defaultdict(dict)
-    for key, by_seed in by_key.items():
-        task, method, sv, abl, _, _, proto, fp, ep_set, frames = key
+    # a method with several rows (other representation configs) is compared row by row, never pooled
+    groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
+    for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
+        task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames = key
         if sv == servo and abl == "default" and ep_set == "test":
-            if method in groups[(task, proto, fp, frames)]:
-                raise ValueError(f"{task}: two {method} rows of one protocol; comparisons need one")
-            groups[(task, proto, fp, frames)][method] = by_seed
+            groups[(task, proto, fp, frames)][method].append((str(cfg_hash), by_seed))
     out = []
-    for (task, proto, fp, frames), methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
-        if a_method not in methods:
+    pairs = [(g, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
+             for ca, A in methods.get(a_method, []) for b in others for cb, B in methods.get(b, [])]
+    for (task, proto, fp, frames), ca, A, b, cb, B in pairs:
+        several_a = len(groups[(task, proto, fp, frames)][a_method]) > 1
+        several_b = len(groups[(task, proto, fp, frames)][b]) > 1
+        seeds = sorted(set(A) & set(B))
+        if not seeds:
             continue
-        A = methods[a_method]
-        for b in others:
-            if b not in methods:
-                continue
-            B = methods[b]
-            seeds = sorted(set(A) & set(B))
-            if not seeds:
-                continue
-            row = {"task": task, "a": a_method, "b": b, "servo": servo, "seeds": seeds, "protocol_hash": proto,
-                   "data_frames": frames}
-            for m in ("success", "spl"):
-                diffs = []
-                for sd in seeds:
-                    ea = {r["episode"]: episode_metric(r, m) for r in A[sd]}
-                    eb = {r["episode"]: episode_metric(r, m) for r in B[sd]}
-                    diffs.append({e: 100 * (ea[e] - eb[e]) for e in ea if e in eb})
-                mean, lo, hi = bootstrap_ci(diffs, n_boot=n_boot, seed=boot_seed)
-                row[m] = {"mean": mean, "lo": lo, "hi": hi}
-                if m == "success":
-                    diffs_success = diffs
-            lo, hi = row["success"]["lo"], row["success"]["hi"]
-            same = all(v == 0 for d in diffs_success for v in d.values())
-            row["verdict"] = "ahead" if lo > 0 else ("behind" if hi < 0 else ("tie" if same else "not resolved"))
-            out.append(row)
+        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else ""),
+               "b": b + (f" (config {cb[:8]})" if several_b else ""), "servo": servo, "seeds": seeds,
+               "protocol_hash": proto, "data_frames": frames}
+        for m in ("success", "spl"):
+            diffs = []
+            for sd in seeds:
+                ea = {r["episode"]: episode_metric(r, m) for r in A[sd]}
+                eb = {r["episode"]: episode_metric(r, m) for r in B[sd]}
+                diffs.append({e: 100 * (ea[e] - eb[e]) for e in ea if e in eb})
+            mean, lo, hi = bootstrap_ci(diffs, n_boot=n_boot, seed=boot_seed)
+            row[m] = {"mean": mean, "lo": lo, "hi": hi}
+            if m == "success":
+                diffs_success = diffs
+        lo, hi = row["success"]["lo"], row["success"]["hi"]
+        same = all(v == 0 for d in diffs_success for v in d.values())
+        row["verdict"] = "ahead" if lo > 0 else ("behind" if hi < 0 else ("tie" if same else "not resolved"))
+        out.append(row)
     return out
 
 
@@ -287,11 +284,12 @@ def comparisons_markdown(comps: list[dict], meta: dict) -> str:
              "rows have. 'ahead'/'behind': the success interval excludes 0; 'tie': the same outcome on every "
              "episode of every seed.", ""]
     for task in sorted({c["task"] for c in comps}):
-        lines += [f"### {task}", "", "| vs | success Δ | SPL Δ | verdict | seeds | frames |", "|---|---|---|---|---|---|"]
+        lines += [f"### {task}", "", "| row | vs | success Δ | SPL Δ | verdict | seeds | frames |",
+                  "|---|---|---|---|---|---|---|"]
         for c in comps:
             if c["task"] == task:
                 f = lambda v: f"{v['mean']:+.0f} [{v['lo']:+.0f}, {v['hi']:+.0f}]"
-                lines.append(f"| {c['b']} | {f(c['success'])} | {f(c['spl'])} | {c['verdict']} | "
+                lines.append(f"| {c['a']} | {c['b']} | {f(c['success'])} | {f(c['spl'])} | {c['verdict']} | "
                              f"{','.join(map(str, c['seeds']))} | {c['data_frames']} |")
         lines.append("")
     return "\n".join(lines)
