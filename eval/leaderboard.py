@@ -60,6 +60,8 @@ def method_sort_key(method: str) -> tuple:
     known = REP_ORDER.index(rep) if rep in REP_ORDER else len(REP_ORDER)
     return (0 if rep in REP_ORDER else 1, known, rep, PLANNER_ORDER.index(planner) if planner in PLANNER_ORDER else 9)
 
+ESCAPE_OFF = "escape-off"  # the grid's tag of a default job evaluated again without the stuck escape
+
 # ablations: (tag, extra plan2vec.train arguments); the tag must match closed_loop.run_name's
 ABLATIONS: dict[str, tuple[str, ...]] = {
     "rgt": ("--reward", "gt"),
@@ -111,6 +113,11 @@ class LeaderboardConfig:
     main: bool = True
     """--run: the default jobs (every task × seed, all methods and servos); --no-main with the ablations
     runs only the ablation jobs (their inverse models come from the default runs, trained when missing)"""
+    escape_off: bool = True
+    """--run: after each default job, evaluate its methods again with the stuck escape off (the plain
+    protocol; the trained models are reused, nothing is trained again) on --escape-off-servos"""
+    escape_off_servos: tuple[str, ...] = ("learned",)
+    """--run: servos of the escape-off rows"""
     ablations: bool = True
     """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
     ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
@@ -613,18 +620,23 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
 
     root = Path(cfg.root).resolve()
     jobs = []  # (task, seed, ablation tag, closed-loop config)
-    specs = [(task, seed, "", cfg.methods, cfg.servos, ()) for task in cfg.tasks for seed in cfg.seeds] if cfg.main else []
+    specs = []  # (task, seed, tag, methods, servos, extra train args, escape)
+    for task in cfg.tasks if cfg.main else ():
+        for seed in cfg.seeds:
+            specs.append((task, seed, "", cfg.methods, cfg.servos, (), True))
+            if cfg.escape_off:  # the same run and models, the plain protocol
+                specs.append((task, seed, ESCAPE_OFF, cfg.methods, cfg.escape_off_servos, (), False))
     if cfg.ablations:
         for task in cfg.ablation_tasks:
             for tag, args in ABLATIONS.items():
                 for seed in cfg.seeds:
-                    specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args))
-    for task, seed, tag, methods, servos, args in specs:
-        runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag else ""))
+                    specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args, True))
+    for task, seed, tag, methods, servos, args, escape in specs:
+        runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag and tag != ESCAPE_OFF else ""))
         cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
                               data=root / "data" / f"{task}-n{cfg.frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
-                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2,
+                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, escape=escape,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
                               progress=cfg.progress)

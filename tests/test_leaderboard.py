@@ -180,7 +180,7 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
     ran = []
 
     def fake_job(cl, threads=None, after=None):
-        ran.append((cl.task, cl.seed))
+        ran.append((cl.task, cl.seed, cl.escape, cl.run.name, cl.servos))
         if cl.seed == 0:
             raise SystemExit("error: training plan2vec failed (exit 1)")
         return {"total": 1.0}
@@ -189,8 +189,17 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
     cfg = lb.LeaderboardConfig(run=True, tasks=("pointmass-open",), seeds=(0, 1), ablations=False, root=tmp_path)
     with pytest.raises(lb.GridFailed, match="pointmass-open/seed0: error: training plan2vec failed") as e:
         lb.run_grid(cfg)
-    assert ran == [("pointmass-open", 0), ("pointmass-open", 1)]
-    assert e.value.timings == {"pointmass-open/seed1": {"total": 1.0}}
+    # each default job is followed by its escape-off pass on the same run, with the learned servo only
+    assert ran == [("pointmass-open", 0, True, "main-n20000-s0", ("learned", "oracle")),
+                   ("pointmass-open", 0, False, "main-n20000-s0", ("learned",)),
+                   ("pointmass-open", 1, True, "main-n20000-s1", ("learned", "oracle")),
+                   ("pointmass-open", 1, False, "main-n20000-s1", ("learned",))]
+    assert e.value.timings == {"pointmass-open/seed1": {"total": 1.0}, "pointmass-open/seed1-escape-off": {"total": 1.0}}
+    ran.clear()
+    with pytest.raises(lb.GridFailed):
+        lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-open",), seeds=(0,), ablations=False,
+                                         escape_off=False, root=tmp_path))
+    assert [r[2] for r in ran] == [True]
 
 
 def test_no_main_runs_only_the_ablation_jobs(tmp_path, monkeypatch):
