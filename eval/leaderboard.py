@@ -231,7 +231,8 @@ def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000
 def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
     rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in load_results(results).items()]
     rows.sort(key=lambda r: (r["task"], r["episode_set"] != "test", r["ablation"] != "default", r["ablation"],
-                             r["servo"], method_sort_key(r["method"]), r["protocol_hash"] or ""))
+                             r["servo"], method_sort_key(r["method"]), min(r["data_frames"] or [0]),
+                             r["protocol_hash"] or ""))
     return rows
 
 

@@ -135,6 +135,19 @@ def test_other_protocols_never_pool_and_duplicate_seeds_are_named(tmp_path):
         load_results(tmp_path)
 
 
+def test_data_sizes_are_rows_in_numeric_order(tmp_path):
+    """A method at 100k and at 1M frames is two rows, the smaller first (as numbers: "1000000" < "100000"
+    as strings), whatever order the files are read in."""
+    rng = np.random.default_rng(0)
+    for name, frames in (("a", 1_000_000), ("b", 100_000), ("c", 20_000)):
+        write_jsonl(tmp_path / "pointmaze-medium" / f"{name}.jsonl",
+                    _records("pointmaze-medium", "plan2vec/greedy", "learned", 0, [True] * 5, rng, frames=frames))
+    rows = build(tmp_path, tmp_path / "lb", n_boot=100)
+    assert [r["data_frames"] for r in rows] == [[20_000], [100_000], [1_000_000]]
+    md = (tmp_path / "lb" / "leaderboard.md").read_text()
+    assert md.index("(20000 frames)") < md.index("(100000 frames)") < md.index("(1000000 frames)")
+
+
 def test_no_records_leaves_the_tables_untouched(tmp_path):
     out = tmp_path / "lb"
     out.mkdir()
