@@ -27,6 +27,7 @@ if __package__ in (None, ""):  # run as a script: import the repo's packages, no
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
     sys.path.insert(0, _root)
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -117,6 +118,17 @@ class ClosedLoopConfig:
     """decisions over which an unchanged image means stuck"""
     stuck_change: float = 0.25
     """stuck: mean |Δ pixel| over the window below this fraction of the data set's median one-step change"""
+    cleanup: bool = False
+    """graph clean-up (sparse graphical memory's remedy for false edges): before its evaluation, each method
+    plays the task's `cleanup` episodes (same generator, its own seed; never test or dev) on the run's graph
+    with the stuck escape, and every graph edge on a waypoint chain it was stuck on in at least
+    `cleanup_failures` of them is removed; it is then evaluated on that cleaned graph. Uses only images;
+    every planner on the run's graph alike (the oracle's ground-truth graph is left as it is); rows say
+    `cleanup`"""
+    cleanup_failures: int = 2
+    """clean-up: an edge goes when the agent was stuck on it in this many clean-up episodes"""
+    cleanup_episodes: int | None = None
+    """clean-up: the first n clean-up episodes only (default all)"""
     interp_step: float = 1.0
     """interp planner: waypoint spacing along the latent line, in median latent edge lengths"""
     dijkstra_weight: Literal["hops", "metric"] = "metric"
@@ -338,8 +350,9 @@ def check_escape(window: int, change: float) -> None:
 class StuckEscape:
     """Bans the waypoints of a window in which the observation did not change (ClosedLoopConfig.escape).
 
-    Per decision: `update(obs)` before planning, `targeted(node)` after; `detections` counts the stuck
-    windows, `planner.banned` holds the banned nodes (reset per episode)."""
+    Per decision: `update(obs)` before planning, `targeted(node, chain)` after; `detections` counts the
+    stuck windows, `planner.banned` holds the banned nodes, `failed_edges` the graph edges (i < j) of the
+    waypoint chains of the stuck windows (what the graph clean-up counts; all reset per episode)."""
 
     def __init__(self, planner, step_change: float, window: int = 3, change: float = 0.25):
         check_escape(window, change)
@@ -348,7 +361,8 @@ class StuckEscape:
         self.reset()
 
     def reset(self) -> None:
-        self.history, self.targets, self.detections = [], [], 0
+        self.history, self.targets, self.chains, self.detections = [], [], [], 0
+        self.failed_edges: set[tuple[int, int]] = set()
         self.planner.banned = set()
 
     def update(self, obs: np.ndarray) -> None:
@@ -359,13 +373,20 @@ class StuckEscape:
         if len(self.history) == self.window + 1 and np.abs(obs - self.history[0]).mean() < self.threshold:
             self.detections += 1
             self.planner.banned.update(n for n in self.targets if n >= 0)
-            self.history, self.targets = [obs], []  # judge the next waypoints over a fresh window
+            graph = self.planner.graph
+            for ch in self.chains:
+                self.failed_edges.update((min(u, v), max(u, v)) for u, v in zip(ch[:-1], ch[1:])
+                                         if u >= 0 and v >= 0 and u != v and graph.is_neighbour(u, v))
+            self.history, self.targets, self.chains = [obs], [], []  # judge the next waypoints over a fresh window
 
-    def targeted(self, node: int) -> None:
-        """The waypoint node chosen this decision (GOAL, < 0, is never banned)."""
+    def targeted(self, node: int, chain=None) -> None:
+        """The waypoint node chosen this decision (GOAL, < 0, is never banned) and its chain of nodes from
+        the current one (`Planner.chain`)."""
         self.targets.append(int(node))
+        self.chains.append([int(n) for n in (chain or ())])
         if len(self.targets) > self.window:
             self.targets.pop(0)
+            self.chains.pop(0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -412,7 +433,7 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, represe
         node = planner.next(cur)
         a2 = _t.perf_counter()
         if escape is not None:
-            escape.targeted(node)
+            escape.targeted(node, planner.chain)
         if node == GOAL:
             wp = Waypoint(GOAL, -1, goal_img, goal_state, True)
             n_goal_wp += 1
@@ -440,6 +461,7 @@ def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, represe
     rec = tr.record()
     rec.update({"goal_node": int(goal_node), "goal_waypoints": n_goal_wp, "waypoint_changes": changes,
                 "stuck_detections": escape.detections if escape is not None else 0,
+                "stuck_edges": len(escape.failed_edges) if escape is not None else 0,
                 "searches": int(getattr(planner, "searches", 0))})
     return rec
 
@@ -453,6 +475,13 @@ def env_path_increment(env):
 # ---------------------------------------------------------------------------------------------
 # result identity: what a result is, as a record (files are named by its hash)
 AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "localise_k", "escape", "stuck_window", "stuck_change")
+CLEANUP_FIELDS = ("cleanup", "cleanup_failures", "cleanup_episodes")  # in the protocol only when on
+
+
+def agent_settings(cfg: ClosedLoopConfig) -> dict:
+    """The agent settings a score depends on (the clean-up's only when it is on, so that the results
+    without it keep their protocol hash)."""
+    return {k: getattr(cfg, k) for k in AGENT_FIELDS + (CLEANUP_FIELDS if cfg.cleanup else ())}
 PLANNER_FIELDS = {"interp": ("interp_step",), "dijkstra": ("dijkstra_weight",)}
 
 
@@ -463,7 +492,7 @@ def protocol(cfg: ClosedLoopConfig, env, es) -> dict:
     return {"task": cfg.task, "success_threshold": float(env.success_threshold), "scoring": SCORING_VERSION,
             "path_cost": sim.traits(cfg.task).path_cost, "episodes_fingerprint": es.fingerprint(),
             "budgets": sorted({int(e.budget) for e in es.episodes}),
-            **{k: getattr(cfg, k) for k in AGENT_FIELDS}}
+            **agent_settings(cfg)}
 
 
 def short_hash(obj) -> str:
@@ -472,7 +501,7 @@ def short_hash(obj) -> str:
 
 def agent_key(cfg: ClosedLoopConfig) -> str:
     """Short hash of the agent settings (kept in records for the tables; the protocol hash covers them)."""
-    return short_hash({k: getattr(cfg, k) for k in AGENT_FIELDS})[:12]
+    return short_hash(agent_settings(cfg))[:12]
 
 
 def file_sha(path: Path) -> str:
@@ -528,18 +557,27 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     episodes = es.episodes[: cfg.episodes] if cfg.episodes else es.episodes
     uses_gt = method.planner == "oracle" or models is None
     representation = models.reps[method.representation] if method.representation else None
-    planner = make_planner(method.planner, models=None if method.planner == "oracle" else models,
-                           oracle_graph=oracle_graph, lookahead=cfg.lookahead, interp_step=cfg.interp_step,
-                           dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed, min_separation=cfg.min_separation,
-                           max_hops=cfg.max_hops, env=env, representation=representation, label=method.name)
+    def build(models):
+        return make_planner(method.planner, models=None if method.planner == "oracle" else models,
+                            oracle_graph=oracle_graph, lookahead=cfg.lookahead, interp_step=cfg.interp_step,
+                            dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed, min_separation=cfg.min_separation,
+                            max_hops=cfg.max_hops, env=env, representation=representation, label=method.name)
+    planner = build(models)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
     servo = make_servo(servo_name, inverse_path, cfg.device)
+    base = dict(base or {})
+    if cfg.cleanup and not uses_gt:  # practise on the clean-up episodes, drop the edges it got stuck on
+        from eval.cleanup import clean_up
+        step_change = image_step_change(ds) if step_change is None else step_change
+        models, base["cleanup"] = clean_up(env, ds, models, planner, localiser, servo, representation, cfg,
+                                           step_change, label=f"{method.name}/{servo_name}")
+        planner = build(models)
+        print(f"[closed loop] {method.name}/{servo_name} clean-up: {base['cleanup']}", flush=True)
     escape = None
     if cfg.escape:
         step_change = image_step_change(ds) if step_change is None else step_change
         escape = StuckEscape(planner, step_change, cfg.stuck_window, cfg.stuck_change)
     out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
-    base = dict(base or {})
     stem = result_stem(base["identity"]) if "identity" in base else f"{method.name.replace('/', '-')}--{servo_name}"
     base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
     records = []
@@ -576,7 +614,7 @@ def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
     return recs
 
 
-def variant_label(models, representation, escape: bool = True) -> str:
+def variant_label(models, representation, escape: bool = True, cleanup: bool = False) -> str:
     """The row's ablation label: graph-run settings that differ from the defaults (reward, value iteration,
     latent dim, observations), then the representation's non-default config fields."""
     parts = []
@@ -593,6 +631,8 @@ def variant_label(models, representation, escape: bool = True) -> str:
         parts += [f"{k}={v}" for k, v in sorted((representation.identity.get("config_diff") or {}).items())]
     if not escape:
         parts.append("escape-off")  # the plain protocol
+    if cleanup:
+        parts.append("cleanup")  # evaluated on the graph after its clean-up (eval/cleanup.py)
     return "-".join(parts) or "default"
 
 
@@ -637,16 +677,20 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     train_code = (getattr(models, "config", None) or {}).get("code_version") if models is not None else None
     summaries, step_change = [], None
     out_dir = Path(cfg.results) / cfg.task
+    job_cfg = cfg
     for method, servo in all_jobs:
+        cfg = job_cfg
+        if cfg.cleanup and (method.planner == "oracle" or models is None):
+            cfg = dataclasses.replace(cfg, cleanup=False)  # the ground-truth graph has nothing to clean
         rep = models.reps[method.representation] if method.representation else None
         ident = identity(cfg, method, servo, env, es, models, rep, inverse_sha, data_fp)
         key = short_hash(ident)
         base = {"identity": ident, "result_key": key, "task": cfg.task, "method": method.name,
                 "representation": method.representation, "planner": method.planner, "servo": servo,
-                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": variant_label(models, rep, cfg.escape),
+                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": variant_label(models, rep, cfg.escape, cfg.cleanup),
                 "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
                 "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],
-                "agent_key": agent_key(cfg), "agent": {k: getattr(cfg, k) for k in AGENT_FIELDS},
+                "agent_key": agent_key(cfg), "agent": agent_settings(cfg),
                 "code": {"train": (rep.identity.get("code_version") if rep is not None else None) or train_code,
                          "eval": code_version()},
                 "code_version": code_version(),

@@ -46,7 +46,7 @@ class EpisodeError(RuntimeError):
     """An episode file is missing, malformed, or differs from what the generator draws."""
 
 
-KINDS = ("test", "dev")
+KINDS = ("test", "dev", "cleanup")  # cleanup: the practice episodes of the graph clean-up (eval/cleanup.py)
 
 
 def eval_seed(task: str, kind: str = "test") -> int:
@@ -227,6 +227,18 @@ def _ogbench_episode(env, seed: int, i: int) -> Episode:
                           "ogbench_version": getattr(getattr(env, "maze", None), "version", None)})
 
 
+MAZE_PRACTICE = {"n": POINTMASS_N, "tasks": "none: start and goal uniform in the maze's free space (the clean-up's "
+                 f"practice episodes), geodesic >= {POINTMASS_MIN_GEODESIC} m", "jitter": None}
+
+
+def _maze_practice_episode(env, seed: int, i: int) -> Episode:
+    """A maze's clean-up practice episode: start and goal uniform in free space (as in the rooms), so that
+    the clean-up never practises OGBench's evaluation routes; budget env.step_budget(geodesic)."""
+    ep = _pointmass_episode(env, seed, i)
+    ep.budget = int(env.step_budget(ep.optimal))
+    return ep
+
+
 # episode generator name (a task trait) -> (make(env, seed, i) -> Episode, default number of episodes)
 GENERATORS = {"free-space": (_pointmass_episode, POINTMASS_N), "pick-place-moves": (_rope_episode, ROPE_N),
               "ogbench-tasks": (_ogbench_episode, 5 * OGBENCH_JITTERS)}
@@ -237,6 +249,10 @@ def generate(task: str, n: int | None = None, env=None, progress: bool = False, 
     import sim
 
     make, n_default = GENERATORS[_generator(task)]
+    proto = protocol(task)
+    if kind == "cleanup" and _generator(task) == "ogbench-tasks":
+        # practice for the graph clean-up: anywhere in the maze, not OGBench's five evaluation routes
+        make, n_default, proto = _maze_practice_episode, POINTMASS_N, {**proto, **MAZE_PRACTICE}
     own = env is None
     env = env or sim.make(task)
     seed = eval_seed(task, kind)
@@ -250,8 +266,7 @@ def generate(task: str, n: int | None = None, env=None, progress: bool = False, 
     finally:
         if own:
             env.close()
-    return EpisodeSet(task=task, version=EPISODES_VERSION, seed=seed, episodes=eps, protocol=protocol(task),
-                      kind=kind)
+    return EpisodeSet(task=task, version=EPISODES_VERSION, seed=seed, episodes=eps, protocol=proto, kind=kind)
 
 
 def save(es: EpisodeSet, path: Path | None = None) -> Path:

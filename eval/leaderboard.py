@@ -61,6 +61,7 @@ def method_sort_key(method: str) -> tuple:
     return (0 if rep in REP_ORDER else 1, known, rep, PLANNER_ORDER.index(planner) if planner in PLANNER_ORDER else 9)
 
 ESCAPE_OFF = "escape-off"  # the grid's tag of a default job evaluated again without the stuck escape
+CLEANUP = "cleanup"  # ... and again after the graph clean-up
 
 # ablations: (tag, extra plan2vec.train arguments); the tag must match closed_loop.run_name's
 ABLATIONS: dict[str, tuple[str, ...]] = {
@@ -118,6 +119,14 @@ class LeaderboardConfig:
     protocol; the trained models are reused, nothing is trained again) on --escape-off-servos"""
     escape_off_servos: tuple[str, ...] = ("learned",)
     """--run: servos of the escape-off rows"""
+    cleanup: bool = False
+    """--run: after each default job, evaluate its methods again after the graph clean-up (eval/cleanup.py:
+    each method practises on the clean-up episodes and the edges it got stuck on are removed; the trained
+    models are reused) on --cleanup-servos; rows labelled `cleanup`"""
+    cleanup_servos: tuple[str, ...] = ("learned",)
+    """--run: servos of the clean-up rows"""
+    cleanup_failures: int = 2
+    """--run: the clean-up's failures per removed edge (`--cleanup-failures` of eval/closed_loop.py)"""
     ablations: bool = True
     """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
     ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
@@ -621,23 +630,27 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
 
     root = Path(cfg.root).resolve()
     jobs = []  # (task, seed, ablation tag, closed-loop config)
-    specs = []  # (task, seed, tag, methods, servos, extra train args, escape)
+    specs = []  # (task, seed, tag, methods, servos, extra train args, closed-loop overrides)
     for task in cfg.tasks if cfg.main else ():
         for seed in cfg.seeds:
-            specs.append((task, seed, "", cfg.methods, cfg.servos, (), True))
+            specs.append((task, seed, "", cfg.methods, cfg.servos, (), {}))
             if cfg.escape_off:  # the same run and models, the plain protocol
-                specs.append((task, seed, ESCAPE_OFF, cfg.methods, cfg.escape_off_servos, (), False))
+                specs.append((task, seed, ESCAPE_OFF, cfg.methods, cfg.escape_off_servos, (), {"escape": False}))
+            if cfg.cleanup:  # the same run and models, each method on its cleaned graph
+                specs.append((task, seed, CLEANUP, cfg.methods, cfg.cleanup_servos, (),
+                              {"cleanup": True, "cleanup_failures": cfg.cleanup_failures}))
     if cfg.ablations:
         for task in cfg.ablation_tasks:
             for tag, args in ABLATIONS.items():
                 for seed in cfg.seeds:
-                    specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args, True))
-    for task, seed, tag, methods, servos, args, escape in specs:
-        runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if tag and tag != ESCAPE_OFF else ""))
+                    specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args, {}))
+    for task, seed, tag, methods, servos, args, overrides in specs:
+        own_run = tag and tag not in (ESCAPE_OFF, CLEANUP)  # an ablation trains its own run
+        runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if own_run else ""))
         cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
                               data=root / "data" / f"{task}-n{cfg.frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
-                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, escape=escape,
+                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
                               progress=cfg.progress)

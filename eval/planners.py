@@ -86,6 +86,7 @@ class Planner:
         self.max_hops = max(self.lookahead, int(max_hops))
         self.goal_node = None
         self.banned: set[int] = set()  # waypoints the agent got stuck on (eval.closed_loop.StuckEscape)
+        self.chain: list[int] = []  # the nodes of the last decision's waypoint chain, current node first
 
     def begin(self, goal_node: int, goal_feature: np.ndarray | None = None) -> None:
         self.goal_node = int(goal_node)
@@ -113,7 +114,9 @@ class Planner:
 
     def next(self, current: int) -> int:
         current = int(current)
+        self.chain = [current]
         if self.near_goal(current):
+            self.chain.append(self.goal_node)
             return GOAL
         node, chain = current, {current}
         for h in range(self.max_hops):
@@ -123,6 +126,7 @@ class Planner:
             if nxt in chain:  # a cycle of the heuristic: stop at the last new node
                 break
             chain.add(nxt)
+            self.chain.append(nxt)
             node = nxt
             if self.near_goal(node) or (h + 1 >= self.lookahead and self.far_enough(current, node)):
                 break
@@ -187,6 +191,11 @@ class InterpPlanner(Planner):
 
     def next(self, current):
         current = int(current)
+        wp = self._next(current)
+        self.chain = [current, self.goal_node if wp == GOAL else wp]  # one jump (an edge only if adjacent)
+        return wp
+
+    def _next(self, current):
         if self.near_goal(current):
             return GOAL
         zc = self.z[current]

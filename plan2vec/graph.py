@@ -383,7 +383,7 @@ def _state_distance_fn(task: str):
         return (lambda a, b: np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1)), None
 
 
-def _crosses_wall(pa: np.ndarray, pb: np.ndarray, walls, samples: int = 9) -> np.ndarray:
+def crosses_wall(pa: np.ndarray, pb: np.ndarray, walls, samples: int = 9) -> np.ndarray:
     """(E,) True where the straight segment between positions pa and pb passes through a wall box."""
     out = np.zeros(len(pa), bool)
     if not walls:
@@ -443,7 +443,7 @@ def graph_report(graph: Graph, ds, precision_quantile: float | None = None, figu
         "f_metric_edges": quant(graph.adj.data[~graph.temporal]), "f_temporal_edges": quant(graph.adj.data[graph.temporal]),
     }
     if walls is not None:
-        cw = _crosses_wall(states[a, :2].astype(np.float64), states[b, :2].astype(np.float64), walls)
+        cw = crosses_wall(states[a, :2].astype(np.float64), states[b, :2].astype(np.float64), walls)
         report["wall_crossing_edges"] = int(cw.sum())
         report["wall_crossing_share"] = share(cw)
     if figure_path is not None:

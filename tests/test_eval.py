@@ -60,6 +60,13 @@ def test_dev_and_test_sets_are_disjoint_and_regenerate(task):
     starts = {tuple(e.start["state"]) for e in test.episodes}
     assert not starts & {tuple(e.start["state"]) for e in dev.episodes}
     assert E.verify(dev, n=3) == [] and E.verify(test, n=3) == []
+    # the graph clean-up's practice episodes: a third seed, disjoint from both; in the mazes anywhere in
+    # free space, never OGBench's evaluation routes
+    practice = E.load(task, kind="cleanup")
+    assert practice.seed not in (test.seed, dev.seed) and len(practice.episodes) >= 100
+    assert not starts & {tuple(e.start["state"]) for e in practice.episodes}
+    assert all("ogbench_task" not in (e.extra or {}) for e in practice.episodes)
+    assert E.verify(practice, n=3) == []
 
 
 def test_episodes_regenerate_identically_and_images_match():
@@ -442,3 +449,80 @@ def test_the_ground_truth_graph_is_the_same_from_the_k_d_tree(open_ds, monkeypat
     assert (flat.adj != tree.adj).nnz <= 1e-3 * flat.adj.nnz and flat.adj.nnz > 10 * len(frames)
     q = open_ds.states[frames[:50]] + 0.003
     np.testing.assert_array_equal(flat.state_index.search(q, 3)[1], tree.state_index.search(q, 3)[1])
+
+
+# ---- graph clean-up (eval/cleanup.py) -------------------------------------------------------
+def test_without_edges_drops_both_directions_and_nothing_else():
+    from eval.cleanup import without_edges
+    g, _ = _grid_graph(5)
+    c = without_edges(g, [(0, 1), (7, 12)])
+    assert c.n_nodes == g.n_nodes and c.adj.nnz == g.adj.nnz - 4
+    assert not c.is_neighbour(0, 1) and not c.is_neighbour(1, 0) and not c.is_neighbour(12, 7)
+    assert (c.adj != c.adj.T).nnz == 0 and c.is_neighbour(0, 5) and g.is_neighbour(0, 1)  # the input untouched
+    assert without_edges(g, []).adj.nnz == g.adj.nnz
+
+
+def test_stuck_escape_names_the_edges_of_the_stuck_chains():
+    from eval.closed_loop import StuckEscape
+    g, z = _grid_graph(5)
+    p = ShortestPathPlanner(g, "dijkstra", weight="hops")
+    e = StuckEscape(p, step_change=1.0, window=2)
+    p.begin(4)
+    img = np.zeros((3, 3), np.float32)
+    for _ in range(2):
+        e.update(img)
+        e.targeted(p.next(0), p.chain)
+    assert p.chain == [0, 1] and e.failed_edges == set()
+    e.update(img)  # no change over the window: stuck on the chain 0 → 1
+    assert e.detections == 1 and e.failed_edges == {(0, 1)} and p.banned == {1}
+    e.reset()
+    assert e.failed_edges == set()
+
+
+@pytest.fixture(scope="module")
+def cmaze_ds(tmp_path_factory):
+    out = collect(CollectConfig(task="pointmass-cmaze", n=5000, seed=3), out=tmp_path_factory.mktemp("cm") / "cmaze",
+                  progress=False)
+    return open_dataset(out)
+
+
+def _with_false_edges(models, ds, env, radius=0.06, n=None, seed=0):
+    """The fake run's graph plus `n` (default all) pairs of nodes closer than `radius` whose segment passes
+    through a wall, joined with their (short) latent distance: a local metric fooled by thin walls."""
+    import dataclasses
+
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    from plan2vec.graph import crosses_wall
+    pos = np.asarray(ds.states[models.graph.frames][:, :2], dtype=np.float64)
+    pairs = cKDTree(pos).query_pairs(radius, output_type="ndarray")
+    pairs = pairs[crosses_wall(pos[pairs[:, 0]], pos[pairs[:, 1]], env.walls)]
+    if n is not None and n < len(pairs):
+        pairs = pairs[np.sort(np.random.default_rng(seed).choice(len(pairs), n, replace=False))]
+    emb = models.graph.embeddings
+    f = np.linalg.norm(emb[pairs[:, 0]] - emb[pairs[:, 1]], axis=1) + 1e-6
+    extra = sp.csr_matrix((np.r_[f, f], (np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]])),
+                          shape=models.graph.adj.shape)
+    graph = dataclasses.replace(models.graph, adj=(models.graph.adj + extra).tocsr())
+    return dataclasses.replace(models, graph=graph), len(pairs)
+
+
+def test_cleanup_removes_the_wall_crossing_edges_the_agent_gets_stuck_on(cmaze_ds, tmp_path):
+    """A graph with false edges through the C-maze's walls: dijkstra (oracle servo) sends the agent into
+    the wall; after practising on the clean-up episodes, the edges it got stuck on are gone and more test
+    episodes succeed. The records say what the clean-up did, and its rows have their own protocol."""
+    env = sim.make("pointmass-cmaze")
+    models, n_false = _with_false_edges(fake_run(env, cmaze_ds), cmaze_ds, env, n=40)
+    assert n_false == 40
+    common = dict(task="pointmass-cmaze", methods=("dijkstra",), servos=("oracle",), references=(), episodes=30,
+                  results=tmp_path, gifs=0, progress=False, name="fake")
+    plain = evaluate(ClosedLoopConfig(**common), cmaze_ds.root, None, None, models=models)[0]
+    clean = evaluate(ClosedLoopConfig(**common, cleanup=True, cleanup_episodes=60, cleanup_failures=1),
+                     cmaze_ds.root, None, None, models=models)[0]
+    info = clean["records"][0]["cleanup"]
+    assert info["wall_crossing_before"] == n_false and info["episodes"] == 60
+    assert info["wall_crossing_after"] <= 0.1 * n_false < info["edges_removed"]  # measured: 40 → 1 (129 removed)
+    assert clean["success"] >= plain["success"] + 0.1, (plain["success"], clean["success"], info)  # 0.80 → 1.00
+    assert clean["protocol_hash"] != plain["protocol_hash"] and clean["ablation"] == "cleanup"
+    assert clean["records"][0]["protocol"]["cleanup_failures"] == 1 and "cleanup" not in plain["protocol"]

@@ -213,6 +213,13 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
         lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-open",), seeds=(0,), ablations=False,
                                          escape_off=False, root=tmp_path))
     assert [r[2] for r in ran] == [True]
+    # --cleanup adds a pass on the same run with the graph clean-up
+    seen = []
+    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: seen.append(cl) or {})
+    lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-cmaze",), seeds=(0,), ablations=False,
+                                     escape_off=False, cleanup=True, cleanup_failures=3, root=tmp_path))
+    assert [(c.cleanup, c.cleanup_failures, c.run.name, c.servos) for c in seen] == [
+        (False, 2, "main-n20000-s0", ("learned", "oracle")), (True, 3, "main-n20000-s0", ("learned",))]
 
 
 def test_no_main_runs_only_the_ablation_jobs(tmp_path, monkeypatch):
