@@ -1,0 +1,219 @@
+"""Every evaluation knob re-checked on the dev episodes: one setting changed at a time from the defaults.
+
+    python bench/dev_knobs.py --task pointmass-cmaze --seeds 0 1 2          # evaluates what is missing
+    python bench/dev_knobs.py --task pointmass-cmaze --table-only           # the table from the records
+
+The closed loop's settings (stuck escape, its window and threshold, the waypoints' minimum separation,
+localisation candidates, dijkstra's edge cost, interp's step, the graph clean-up) were chosen by rule or
+by small measurements; this bench is the record that each default holds on the **dev** episodes, never
+the test ones. For every seed it needs the grid's trained run (`<root>/runs/<task>/main-n<frames>-s<seed>`,
+its data set and inverse model: `python eval/leaderboard.py --run` makes them) and evaluates each method
+with each value of each knob (learned servo, the end-to-end number), the other settings at their
+defaults. Results go to `<root>/results-dev/` (reused when complete), their compact records to
+`leaderboard/dev/records/<task>/`, and the table — success and SPL per setting, and the paired
+difference from the default over the same (seed, episode) cells with the hierarchical bootstrap — to
+`leaderboard/dev/<task>.md` and `.json`, rebuilt from those records alone.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from collect.atomic import write_text as atomic_write_text  # noqa: E402
+from eval.closed_loop import AGENT_FIELDS, ClosedLoopConfig  # noqa: E402
+from eval.common import compact_records, read_jsonl, write_jsonl_gz  # noqa: E402
+from eval.scoring import bootstrap_ci, episode_metric  # noqa: E402
+
+OUT = ROOT / "leaderboard" / "dev"
+# knob: (values tried, the methods it applies to; None = every method)
+KNOBS: dict[str, tuple[tuple, tuple[str, ...] | None]] = {
+    "escape": ((True, False), None),
+    "stuck_window": ((2, 3, 5), None),
+    "stuck_change": ((0.1, 0.25, 0.5), None),
+    "min_separation": ((0.0, 0.5, 0.9, 1.5), None),
+    "localise_k": ((4, 16, 64), None),
+    "dijkstra_weight": (("metric", "hops"), ("dijkstra",)),
+    "interp_step": ((0.5, 1.0, 2.0), ("plan2vec/interp",)),
+    "cleanup_failures": ((0, 1, 2, 3), None),  # 0: no clean-up
+}
+METHODS = ("plan2vec/greedy", "dijkstra")
+DEFAULTS = ClosedLoopConfig()
+
+
+@dataclass
+class KnobsConfig:
+    """Re-check the closed loop's settings on the dev episodes."""
+
+    task: str = "pointmass-cmaze"
+    """task of the grid's runs"""
+    seeds: tuple[int, ...] = (0,)
+    """training seeds whose runs are evaluated"""
+    methods: tuple[str, ...] = METHODS
+    """methods evaluated under each setting"""
+    knobs: tuple[str, ...] = tuple(KNOBS)
+    """knobs to vary (one at a time)"""
+    frames: int = 20000
+    """data-set size of the runs"""
+    root: Path = ROOT
+    """folder holding the grid's data/ and runs/"""
+    results: Path | None = None
+    """where the evaluations write (default <root>/results-dev)"""
+    table_only: bool = False
+    """only rebuild the table from leaderboard/dev/records/<task>/"""
+    n_boot: int = 2000
+    """bootstrap resamples per interval"""
+    progress: bool = True
+    """progress bars"""
+
+
+def settings(method: str, knob: str, value) -> dict:
+    """ClosedLoopConfig overrides for one knob value (cleanup_failures 0 = the clean-up off)."""
+    if knob == "cleanup_failures":
+        return {"cleanup": bool(value), "cleanup_failures": int(value) if value else DEFAULTS.cleanup_failures}
+    return {knob: value}
+
+
+def jobs(cfg: KnobsConfig) -> list[tuple[str, dict]]:
+    """(method, overrides) for every method and knob value that applies, the defaults once per method."""
+    out, seen = [], set()
+    for method in cfg.methods:
+        planner = method.rpartition("/")[2] or method
+        for knob in cfg.knobs:
+            if knob not in KNOBS:
+                raise SystemExit(f"error: unknown knob {knob!r}; known: {', '.join(KNOBS)}")
+            values, applies = KNOBS[knob]
+            if applies is not None and method not in applies and planner not in applies:
+                continue
+            for v in values:
+                o = settings(method, knob, v)
+                key = (method, json.dumps({k: x for k, x in o.items() if getattr(DEFAULTS, k) != x}, sort_keys=True))
+                if key not in seen:
+                    seen.add(key)
+                    out.append((method, o))
+    return out
+
+
+def evaluate_all(cfg: KnobsConfig) -> Path:
+    from eval.closed_loop import evaluate
+    results = Path(cfg.results or Path(cfg.root) / "results-dev")
+    todo = jobs(cfg)
+    for seed in cfg.seeds:
+        run = Path(cfg.root) / "runs" / cfg.task / f"main-n{cfg.frames}-s{seed}"
+        data = Path(cfg.root) / "data" / f"{cfg.task}-n{cfg.frames}-s{seed}"
+        inv = run / "inverse_model.pt"
+        missing = [p for p in (run / "graph.npz", run / "node_latents.npy", inv, data / "meta.json") if not p.exists()]
+        if missing:
+            raise SystemExit(f"error: seed {seed}: {', '.join(map(str, missing))} missing; train the grid's run first "
+                             f"(python eval/leaderboard.py --run --tasks {cfg.task} --seeds {seed})")
+        for k, (method, o) in enumerate(todo):
+            cl = replace(ClosedLoopConfig(task=cfg.task, seed=seed, data=data, run=run, inverse_model=inv,
+                                          methods=(method,), servos=("learned",), references=(), episode_set="dev",
+                                          results=results, gifs=0, prepare=False, progress=cfg.progress), **o)
+            print(f"[dev knobs] {cfg.task} seed {seed} {method} {o or 'defaults'} ({k + 1}/{len(todo)})", flush=True)
+            evaluate(cl, data, run, inv)
+    return results
+
+
+def setting_label(rec: dict) -> str:
+    """'default', or the settings of a record that differ from the defaults ('cleanup_failures=1', ...)."""
+    agent = rec.get("agent") or {}
+    diff = {k: agent[k] for k in AGENT_FIELDS if k in agent and agent[k] != getattr(DEFAULTS, k)}
+    if agent.get("cleanup"):
+        diff["cleanup_failures"] = agent.get("cleanup_failures")
+    planner = ((rec.get("identity") or {}).get("planner") or {}).get("settings") or {}
+    diff.update({k: v for k, v in planner.items() if v != getattr(DEFAULTS, k)})
+    return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "default"
+
+
+def copy_records(results: Path, task: str) -> None:
+    for p in sorted((Path(results) / task).glob("*.jsonl")):
+        recs = read_jsonl(p)
+        if recs and recs[0].get("episode_set") == "dev":
+            write_jsonl_gz(OUT / "records" / task / (p.stem + ".jsonl.gz"), compact_records(recs))
+
+
+def table(task: str, n_boot: int = 2000) -> tuple[str, list[dict]]:
+    groups: dict[tuple[str, str], dict[int, dict[int, dict]]] = {}
+    files = sorted((OUT / "records" / task).glob("*.jsonl.gz"))
+    if not files:
+        raise SystemExit(f"error: no dev records under {OUT / 'records' / task}; run without --table-only first")
+    for p in files:
+        recs = read_jsonl(p)
+        r0 = recs[0]
+        groups.setdefault((r0["method"], setting_label(r0)), {})[int(r0["seed"])] = {r["episode"]: r for r in recs}
+    rows = []
+    for (method, label), by_seed in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "default", kv[0][1])):
+        base = groups.get((method, "default"), {})
+        seeds = sorted(by_seed)
+        row = {"method": method, "setting": label, "seeds": seeds,
+               "episodes": sorted({len(v) for v in by_seed.values()})}
+        for m in ("success", "spl"):
+            g = [{e: episode_metric(r, m) for e, r in by_seed[s].items()} for s in seeds]
+            mean, lo, hi = bootstrap_ci(g, n_boot=n_boot)
+            row[m] = {"mean": mean, "lo": lo, "hi": hi}
+        shared = [s for s in seeds if s in base]
+        if label != "default" and shared:
+            d = [{e: episode_metric(r, "success") - episode_metric(base[s][e], "success")
+                  for e, r in by_seed[s].items() if e in base[s]} for s in shared]
+            mean, lo, hi = bootstrap_ci(d, n_boot=n_boot)
+            row["delta_success"] = {"mean": mean, "lo": lo, "hi": hi, "seeds": shared}
+        cl = [r.get("cleanup") for s in seeds for r in list(by_seed[s].values())[:1] if r.get("cleanup")]
+        if cl:
+            row["cleanup"] = {k: float(np.mean([c[k] for c in cl if c.get(k) is not None]))
+                              for k in ("edges_removed", "wall_crossing_before", "wall_crossing_after")
+                              if any(c.get(k) is not None for c in cl)}
+        rows.append(row)
+
+    def pct(v):
+        return f"{100 * v['mean']:.0f} [{100 * v['lo']:.0f}, {100 * v['hi']:.0f}]"
+
+    def delta(v):
+        if v is None:
+            return "–"
+        word = "better" if v["lo"] > 0 else "worse" if v["hi"] < 0 else "tie"
+        return f"{100 * v['mean']:+.0f} [{100 * v['lo']:+.0f}, {100 * v['hi']:+.0f}] {word}"
+
+    lines = [f"<!-- generated by `python bench/dev_knobs.py --task {task} --table-only` from "
+             f"leaderboard/dev/records/{task} -->", "",
+             f"### {task}: closed-loop settings on the dev episodes (learned servo)", "",
+             "One setting changed at a time from the defaults; success and SPL in %, mean [95 % hierarchical "
+             "bootstrap interval]; Δ = paired difference from the default over the same (seed, episode) cells.", "",
+             "| method | setting | success % | SPL % | Δ success vs default | seeds | clean-up: edges removed, wall-crossing before → after |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        c = r.get("cleanup")
+        cs = (f"{c.get('edges_removed', 0):.0f}, {c.get('wall_crossing_before', float('nan')):.1f} → "
+              f"{c.get('wall_crossing_after', float('nan')):.1f}") if c else ""
+        lines.append(f"| {r['method']} | {r['setting']} | {pct(r['success'])} | {pct(r['spl'])} | "
+                     f"{delta(r.get('delta_success'))} | {','.join(map(str, r['seeds']))} | {cs} |")
+    return "\n".join(lines) + "\n", rows
+
+
+def main(argv=None) -> list[dict]:
+    import tyro
+
+    cfg = tyro.cli(KnobsConfig, args=argv)
+    import sim
+    try:
+        sim.task_info(cfg.task)
+    except sim.UnknownTaskError as e:
+        raise SystemExit(f"error: {e}")
+    if not cfg.table_only:
+        copy_records(evaluate_all(cfg), cfg.task)
+    md, rows = table(cfg.task, cfg.n_boot)
+    atomic_write_text(OUT / f"{cfg.task}.md", md)
+    atomic_write_text(OUT / f"{cfg.task}.json", json.dumps({"config": asdict(cfg) | {"root": None, "results": None},
+                                                            "rows": rows}, indent=1, default=str) + "\n")
+    print(md)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""bench/dev_knobs.py: the settings grid it evaluates and the table it rebuilds from dev records."""
+import importlib.util
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+
+from eval.closed_loop import AGENT_FIELDS, ClosedLoopConfig
+from eval.common import compact_records, write_jsonl_gz
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def knobs():
+    spec = importlib.util.spec_from_file_location("dev_knobs", ROOT / "bench" / "dev_knobs.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["dev_knobs"] = mod  # its dataclass looks its module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _recs(method, seed, success, **agent):
+    d = asdict(ClosedLoopConfig())
+    ag = {k: d[k] for k in AGENT_FIELDS} | agent
+    planner = {"dijkstra_weight": agent.pop("dijkstra_weight", "metric")} if method == "dijkstra" else {}
+    ag.pop("dijkstra_weight", None)
+    return [{"identity": {"planner": {"settings": planner}}, "method": method, "seed": seed, "episode": i,
+             "episode_set": "dev", "agent": ag, "success": bool(s), "spl": 0.8 * s, "steps": 20,
+             "final_distance": 0.03} for i, s in enumerate(success)]
+
+
+def test_one_knob_at_a_time_and_the_defaults_once(knobs):
+    jobs = knobs.jobs(knobs.KnobsConfig(methods=("plan2vec/greedy", "dijkstra")))
+    greedy = [o for m, o in jobs if m == "plan2vec/greedy"]
+    assert len(greedy) == 14 and len(jobs) == 29  # dijkstra also tries hops
+    assert sum(1 for o in greedy if all(getattr(knobs.DEFAULTS, k) == v for k, v in o.items())) == 1
+    assert not any("dijkstra_weight" in o or "interp_step" in o for o in greedy)
+    assert {"cleanup": True, "cleanup_failures": 1} in greedy
+    with pytest.raises(SystemExit, match="unknown knob"):
+        knobs.jobs(knobs.KnobsConfig(knobs=("nope",)))
+
+
+def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path, monkeypatch):
+    monkeypatch.setattr(knobs, "OUT", tmp_path)
+    files = {"a": _recs("dijkstra", 0, [1] * 10), "b": _recs("dijkstra", 0, [1, 0] * 5, escape=False),
+             "c": _recs("dijkstra", 0, [1] * 10, dijkstra_weight="hops"),
+             "d": _recs("dijkstra", 0, [1] * 10, cleanup=True, cleanup_failures=1, cleanup_episodes=None)}
+    for name, recs in files.items():
+        write_jsonl_gz(tmp_path / "records" / "pointmass-cmaze" / f"{name}.jsonl.gz", compact_records(recs))
+    md, rows = knobs.table("pointmass-cmaze", n_boot=200)
+    by = {r["setting"]: r for r in rows}
+    assert set(by) == {"default", "escape=False", "dijkstra_weight=hops", "cleanup_failures=1"}
+    assert by["escape=False"]["delta_success"]["mean"] == pytest.approx(-0.5)
+    assert by["escape=False"]["delta_success"]["hi"] < 0 and "worse" in md
+    assert by["dijkstra_weight=hops"]["delta_success"]["mean"] == 0 and "default" in md
+    with pytest.raises(SystemExit, match="no dev records"):
+        knobs.table("pointmass-ring")
