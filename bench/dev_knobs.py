@@ -59,6 +59,9 @@ class KnobsConfig:
     """methods evaluated under each setting"""
     knobs: tuple[str, ...] = tuple(KNOBS)
     """knobs to vary (one at a time)"""
+    rep_sweep: tuple[str, ...] = ()
+    """representation configs to try as NAME/greedy, each 'NAME=ARGS' as the closed loop's --rep-args
+    (e.g. 'vae=--latent-dim 4' 'vae=--beta 0.5'); missing ones are trained into the seed's run"""
     frames: int = 20000
     """data-set size of the runs"""
     root: Path = ROOT
@@ -97,11 +100,16 @@ def jobs(cfg: KnobsConfig) -> list[tuple[str, dict]]:
                 if key not in seen:
                     seen.add(key)
                     out.append((method, o))
+    for item in cfg.rep_sweep:
+        name, sep, _ = item.partition("=")
+        if not sep:
+            raise SystemExit(f"error: --rep-sweep {item!r}: expected NAME=ARGS")
+        out.append((f"{name.strip()}/greedy", {"rep_args": (item,)}))
     return out
 
 
 def evaluate_all(cfg: KnobsConfig) -> Path:
-    from eval.closed_loop import evaluate
+    from eval.closed_loop import evaluate, prepare
     results = Path(cfg.results or Path(cfg.root) / "results-dev")
     todo = jobs(cfg)
     for seed in cfg.seeds:
@@ -117,6 +125,8 @@ def evaluate_all(cfg: KnobsConfig) -> Path:
                                           methods=(method,), servos=("learned",), references=(), episode_set="dev",
                                           results=results, gifs=0, prepare=False, progress=cfg.progress), **o)
             print(f"[dev knobs] {cfg.task} seed {seed} {method} {o or 'defaults'} ({k + 1}/{len(todo)})", flush=True)
+            if o.get("rep_args"):
+                prepare(replace(cl, prepare=True, threads=2))  # trains the representation when missing
             evaluate(cl, data, run, inv)
     return results
 
@@ -129,6 +139,8 @@ def setting_label(rec: dict) -> str:
         diff["cleanup_failures"] = agent.get("cleanup_failures")
     planner = ((rec.get("identity") or {}).get("planner") or {}).get("settings") or {}
     diff.update({k: v for k, v in planner.items() if v != getattr(DEFAULTS, k)})
+    # a representation's non-default config fields (the ablation label's 'field=value' parts)
+    diff.update(dict(part.split("=", 1) for part in str(rec.get("ablation", "")).split("-") if "=" in part))
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "default"
 
 

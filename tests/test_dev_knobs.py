@@ -38,6 +38,8 @@ def test_one_knob_at_a_time_and_the_defaults_once(knobs):
     assert sum(1 for o in greedy if all(getattr(knobs.DEFAULTS, k) == v for k, v in o.items())) == 1
     assert not any("dijkstra_weight" in o or "interp_step" in o for o in greedy)
     assert {"cleanup": True, "cleanup_failures": 1} in greedy
+    sweep = knobs.jobs(knobs.KnobsConfig(methods=(), rep_sweep=("vae=--latent-dim 4",)))
+    assert sweep == [("vae/greedy", {"rep_args": ("vae=--latent-dim 4",)})]
     with pytest.raises(SystemExit, match="unknown knob"):
         knobs.jobs(knobs.KnobsConfig(knobs=("nope",)))
 
@@ -46,12 +48,13 @@ def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path, monkeypa
     monkeypatch.setattr(knobs, "OUT", tmp_path)
     files = {"a": _recs("dijkstra", 0, [1] * 10), "b": _recs("dijkstra", 0, [1, 0] * 5, escape=False),
              "c": _recs("dijkstra", 0, [1] * 10, dijkstra_weight="hops"),
-             "d": _recs("dijkstra", 0, [1] * 10, cleanup=True, cleanup_failures=1, cleanup_episodes=None)}
+             "d": _recs("dijkstra", 0, [1] * 10, cleanup=True, cleanup_failures=1, cleanup_episodes=None),
+             "e": [r | {"ablation": "latent_dim=4"} for r in _recs("vae/greedy", 0, [1] * 10)]}
     for name, recs in files.items():
         write_jsonl_gz(tmp_path / "records" / "pointmass-cmaze" / f"{name}.jsonl.gz", compact_records(recs))
     md, rows = knobs.table("pointmass-cmaze", n_boot=200)
     by = {r["setting"]: r for r in rows}
-    assert set(by) == {"default", "escape=False", "dijkstra_weight=hops", "cleanup_failures=1"}
+    assert set(by) == {"default", "escape=False", "dijkstra_weight=hops", "cleanup_failures=1", "latent_dim=4"}
     assert by["escape=False"]["delta_success"]["mean"] == pytest.approx(-0.5)
     assert by["escape=False"]["delta_success"]["hi"] < 0 and "worse" in md
     assert by["dijkstra_weight=hops"]["delta_success"]["mean"] == 0 and "default" in md
