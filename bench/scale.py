@@ -121,19 +121,17 @@ def evaluation_figures(results: Path, task: str, run: Path) -> dict:
     import numpy as np
 
     from eval.common import read_jsonl
+    from eval.scoring import summarise
     out, files = {}, []
     for p in sorted((results / task).glob("*.jsonl")):
         recs = read_jsonl(p)
         if not recs or Path(recs[0].get("run", "")).resolve() != run.resolve():
             continue
         files.append(str(p))
-        r0 = recs[0]
-        plan = np.concatenate([np.asarray(r.get("plan_ms_all", []), dtype=np.float64) for r in recs])
+        r0, s = recs[0], summarise(recs)  # the closed loop's own per-result summary
+        finite = {k: (v if np.isfinite(v) else None) for k, v in s.items() if k.startswith("plan_ms_per_decision")}
         out[f"{r0['method']}--{r0['servo']}"] = {
-            "episodes": len(recs), "success": float(np.mean([r["success"] for r in recs])),
-            "spl": float(np.mean([r["spl"] for r in recs])),
-            "plan_ms_per_decision_median": float(np.median(plan)) if plan.size else None,
-            "plan_ms_per_decision_mean": float(plan.mean()) if plan.size else None,
+            "episodes": s["episodes"], "success": s["success"], "spl": s["spl"], **finite,
             "plan_ms_per_episode_mean": float(np.mean([r["plan_ms_episode"] for r in recs])),
             "localise_ms_mean": float(np.mean([r["localise_ms"]["mean"] for r in recs])),
             "n_nodes": r0.get("n_nodes")}
