@@ -703,8 +703,15 @@ def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardCo
 
 def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) -> list[Path]:
     """Copy every result file under `src` (results/<task>/*.jsonl) into `dst` as <task>/<stem>.jsonl.gz
-    (deterministic gzip); returns the files written. Records of a dirty tree need allow_dirty."""
-    written = []
+    (deterministic gzip); returns the files written. Records of a dirty tree need allow_dirty. A new
+    result of a row and seed that `dst` already holds under another name (the seed evaluated again: a
+    retrained graph or servo has another identity hash) replaces it: the older file is removed."""
+    written, held = [], {}
+    for q in sorted(Path(dst).glob("*/*.jsonl.gz")):
+        recs = read_jsonl(q)
+        if recs and "identity" in recs[0]:
+            held[row_key(recs[0]) + (int(recs[0]["seed"]),)] = q
+    new_keys: dict[tuple, Path] = {}
     for p in sorted(Path(src).glob("*/*.jsonl")):
         recs = read_jsonl(p)
         if not recs or "identity" not in recs[0]:
@@ -714,7 +721,17 @@ def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) ->
         if dirty and not allow_dirty:
             raise SystemExit(f"error: {p}: made from a working tree with uncommitted changes ({', '.join(dirty)}); "
                              "re-run it from a clean commit, or pass --allow-dirty (its rows then say '-dirty')")
-        written.append(write_jsonl_gz(Path(dst) / p.parent.name / (p.stem + ".jsonl.gz"), compact_records(recs)))
+        key = row_key(recs[0]) + (int(recs[0]["seed"]),)
+        if key in new_keys:
+            raise SystemExit(f"error: {p} and {new_keys[key]} hold the same row and seed ({key[1]}, {key[2]}, "
+                             f"seed {key[-1]}); remove the stale one")
+        new_keys[key] = p
+        target = Path(dst) / p.parent.name / (p.stem + ".jsonl.gz")
+        old = held.get(key)
+        if old is not None and old != target and old.exists():
+            print(f"[leaderboard] {old} is replaced by {target.name} (the same row and seed, evaluated again)")
+            old.unlink()
+        written.append(write_jsonl_gz(target, compact_records(recs)))
     return written
 
 

@@ -297,6 +297,16 @@ def test_commit_records_compresses_deterministically_and_refuses_dirty_code(tmp_
     with pytest.raises(SystemExit, match="uncommitted changes"):
         commit_records(src, tmp_path / "r3")
     assert len(commit_records(src, tmp_path / "r3", allow_dirty=True)) == 2
+    # the same row and seed evaluated again (another graph: another identity hash, another file name)
+    # replaces the committed file; two such files in one results folder are an error naming both
+    (src / "pointmass-open" / "b.jsonl").unlink()
+    again = src.parent / "again"
+    write_jsonl(again / "pointmass-open" / "a2.jsonl", _records("pointmass-open", "dijkstra", "learned", 0, [True, True], rng))
+    commit_records(again, tmp_path / "r1")
+    assert sorted(p.name for p in (tmp_path / "r1" / "pointmass-open").iterdir()) == ["a2.jsonl.gz"]
+    write_jsonl(again / "pointmass-open" / "a3.jsonl", _records("pointmass-open", "dijkstra", "learned", 0, [False], rng))
+    with pytest.raises(SystemExit, match="a3.jsonl and .*a2.jsonl hold the same row and seed"):
+        commit_records(again, tmp_path / "r1")
 
 
 def test_committed_records_are_compact_and_give_the_same_rows(tmp_path):
