@@ -102,6 +102,22 @@ def _model_xml(walls: tuple[Box, ...]) -> tuple[str, dict]:
     return ET.tostring(root, encoding="unicode"), assets
 
 
+def grid_graph(free: np.ndarray, step: float):
+    """(node index per cell, -1 where occupied; the 8-connected graph of the free cells, edge = the
+    distance between cell centres) of an occupancy grid `free` (nx, ny) with cell size `step` (m)."""
+    nx, ny = free.shape
+    idx = -np.ones(free.shape, dtype=np.int64)
+    idx[free] = np.arange(free.sum())
+    rows, cols, w = [], [], []
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):  # each pair once
+        a = idx[:nx - di, max(0, -dj):ny - max(0, dj)]
+        b = idx[di:, max(0, dj):ny + min(0, dj)]
+        m = (a >= 0) & (b >= 0)
+        rows.append(a[m]); cols.append(b[m]); w.append(np.full(m.sum(), step * np.hypot(di, dj)))
+    r, cc, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+    return idx, coo_matrix((np.r_[ww, ww], (np.r_[r, cc], np.r_[cc, r])), shape=(free.sum(),) * 2).tocsr()
+
+
 class PointMassEnv(Env):
     """2-D point mass seen from above. State [x, y, vx, vy]; action in [-1, 1]^2 (force direction)."""
 
@@ -157,16 +173,7 @@ class PointMassEnv(Env):
             c = np.linspace(-ARENA, ARENA, n)
             gx, gy = np.meshgrid(c, c, indexing="ij")
             free = self.free_space(np.stack([gx, gy], -1))
-            idx = -np.ones(free.shape, dtype=np.int64)
-            idx[free] = np.arange(free.sum())
-            rows, cols, w = [], [], []
-            for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):  # 8-connected grid, each pair once
-                a = idx[:n - di, max(0, -dj):n - max(0, dj)]
-                b = idx[di:, max(0, dj):n + min(0, dj)]
-                m = (a >= 0) & (b >= 0)
-                rows.append(a[m]); cols.append(b[m]); w.append(np.full(m.sum(), GRID * np.hypot(di, dj)))
-            r, cc, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
-            graph = coo_matrix((np.r_[ww, ww], (np.r_[r, cc], np.r_[cc, r])), shape=(free.sum(),) * 2).tocsr()
+            idx, graph = grid_graph(free, GRID)
             self._free_grid = (c, free, idx, graph)
         return self._free_grid
 

@@ -34,10 +34,9 @@ from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from sim.pointmass import RADIUS, Box, PointMassEnv, _model_xml
+from sim.pointmass import RADIUS, Box, PointMassEnv, _model_xml, grid_graph
 from sim.registry import NAVIGATION, register
 
 CELL = 0.1  # m per OGBench maze cell: mass diameter 0.4 corridor (OGBench 0.35), ~4 decision steps per cell
@@ -247,16 +246,7 @@ class PointMazeEnv(PointMassEnv):
             cy = np.linspace(-self.half_extent[1], self.half_extent[1], ny)
             gx, gy = np.meshgrid(cx, cy, indexing="ij")
             free = self.free_space(np.stack([gx, gy], -1), margin=margin)
-            idx = -np.ones(free.shape, dtype=np.int64)
-            idx[free] = np.arange(free.sum())
-            rows, cols, w = [], [], []
-            for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):  # 8-connected grid, each pair once
-                a = idx[:nx - di, max(0, -dj):ny - max(0, dj)]
-                b = idx[di:, max(0, dj):ny + min(0, dj)]
-                m = (a >= 0) & (b >= 0)
-                rows.append(a[m]); cols.append(b[m]); w.append(np.full(m.sum(), GRID * np.hypot(di, dj)))
-            r, cc, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
-            graph = coo_matrix((np.r_[ww, ww], (np.r_[r, cc], np.r_[cc, r])), shape=(free.sum(),) * 2).tocsr()
+            idx, graph = grid_graph(free, GRID)
             pts = np.stack([gx[free], gy[free]], -1)  # node id -> xy (m)
             self._free_grid[margin] = ((cx, cy), free, idx, graph, pts)
         return self._free_grid[margin]
