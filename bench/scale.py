@@ -54,6 +54,12 @@ def _children() -> dict[int, list[int]]:
     return kids
 
 
+def shown(cmd: list[str]) -> str:
+    """The command as a user types it in the repository root: `python`, paths relative to the root."""
+    root = str(ROOT) + os.sep
+    return " ".join("python" if c == sys.executable else c.replace(root, "") for c in cmd)
+
+
 def tree_rss(pid: int) -> tuple[int, int]:
     """(anonymous, file-backed) resident bytes summed over `pid` and all its descendants (RssAnon and
     RssFile of /proc/PID/status; a process that ended meanwhile adds 0). File-backed pages are the
@@ -99,7 +105,7 @@ def measure(cmd: list[str], log: Path, sample_s: float = 0.2, env: dict | None =
         done.set()
         th.join()
         proc.returncode = os.waitstatus_to_exitcode(status)
-    return {"command": " ".join(cmd), "seconds": round(wall, 1), "rc": proc.returncode,
+    return {"command": shown(cmd), "seconds": round(wall, 1), "rc": proc.returncode,
             "peak_rss_gb_largest_process": round(usage.ru_maxrss * 1024 / 1e9, 3),
             "peak_anon_gb_tree": round(peak["anon"] / 1e9, 3), "peak_rss_gb_tree": round(peak["total"] / 1e9, 3),
             "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)], "log": str(log.relative_to(ROOT))}
@@ -127,7 +133,7 @@ def evaluation_figures(results: Path, task: str, run: Path) -> dict:
         recs = read_jsonl(p)
         if not recs or Path(recs[0].get("run", "")).resolve() != run.resolve():
             continue
-        files.append(str(p))
+        files.append(str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p))
         r0, s = recs[0], summarise(recs)  # the closed loop's own per-result summary
         finite = {k: (v if np.isfinite(v) else None) for k, v in s.items() if k.startswith("plan_ms_per_decision")}
         out[f"{r0['method']}--{r0['servo']}"] = {
