@@ -67,17 +67,20 @@ def test_two_workers_same_data(reference, tmp_path):
 
 
 def test_killed_then_resumed_equals_uninterrupted(reference, tmp_path):
-    out = tmp_path / "killed"
-    cmd = [sys.executable, str(SCRIPT), "--task", "pointmass-cmaze", "--n", "1200", "--seed", "3",
-           "--shard-frames", "200", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while not (out / "shards" / "shard_00001").exists():  # kill once some, not all, shards are written
-        assert time.time() < deadline and proc.poll() is None, "collector ended before it could be killed"
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    written = sorted(p.name for p in (out / "shards").iterdir() if not p.name.startswith("."))
+    for attempt in range(3):  # on a loaded machine the collector may finish before the kill lands: again
+        out = tmp_path / f"killed{attempt}"
+        cmd = [sys.executable, str(SCRIPT), "--task", "pointmass-cmaze", "--n", "1200", "--seed", "3",
+               "--shard-frames", "200", "--out", str(out)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 120
+        while not (out / "shards" / "shard_00001").exists():  # kill once some, not all, shards are written
+            assert time.time() < deadline and proc.poll() is None, "collector ended before it could be killed"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        written = sorted(p.name for p in (out / "shards").iterdir() if not p.name.startswith("."))
+        if len(written) < 6:
+            break
     assert 0 < len(written) < 6, written
     # a half-written shard left by a kill never counts as data
     (out / "shards" / ".shard_00005.tmp-999").mkdir(exist_ok=True)
