@@ -66,6 +66,10 @@ class KnobsConfig:
     """data-set size of the runs"""
     root: Path = ROOT
     """folder holding the grid's data/ and runs/"""
+    run_template: str = "runs/{task}/main-n{frames}-s{seed}"
+    """run folder under root ({task}, {frames}, {seed}); bench/scale.py's runs: runs/{task}/scale-n{frames}-s{seed}"""
+    data_template: str = "data/{task}-n{frames}-s{seed}"
+    """data set under root"""
     results: Path | None = None
     """where the evaluations write (default <root>/results-dev)"""
     table_only: bool = False
@@ -113,8 +117,9 @@ def evaluate_all(cfg: KnobsConfig) -> Path:
     results = Path(cfg.results or Path(cfg.root) / "results-dev")
     todo = jobs(cfg)
     for seed in cfg.seeds:
-        run = Path(cfg.root) / "runs" / cfg.task / f"main-n{cfg.frames}-s{seed}"
-        data = Path(cfg.root) / "data" / f"{cfg.task}-n{cfg.frames}-s{seed}"
+        fields = {"task": cfg.task, "frames": cfg.frames, "seed": seed}
+        run = Path(cfg.root) / cfg.run_template.format(**fields)
+        data = Path(cfg.root) / cfg.data_template.format(**fields)
         inv = run / "inverse_model.pt"
         missing = [p for p in (run / "graph.npz", run / "node_latents.npy", inv, data / "meta.json") if not p.exists()]
         if missing:
