@@ -60,3 +60,12 @@ def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path, monkeypa
     assert by["dijkstra_weight=hops"]["delta_success"]["mean"] == 0 and "default" in md
     with pytest.raises(SystemExit, match="no dev records"):
         knobs.table("pointmass-ring")
+
+
+def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
+    tables = sorted((ROOT / "leaderboard" / "dev").glob("*.md"))
+    assert tables, "no committed dev table"
+    for md in tables:
+        text, rows = knobs.table(md.stem, n_boot=2000)
+        assert text == md.read_text(), f"{md} differs from its rebuild: python bench/dev_knobs.py --task {md.stem} --table-only"
+        assert any(r["setting"] == "default" for r in rows)
