@@ -334,16 +334,31 @@ def _has_improvement(task: str) -> bool:
         return True
 
 
+def _differing(rows: list[dict], field: str) -> list[str]:
+    """The keys of the dict `field` whose values differ among `rows`."""
+    vals = [q.get(field) or {} for q in rows]
+    keys = sorted({k for v in vals for k in v})
+    return [k for k in keys if len({json.dumps(v.get(k), sort_keys=True) for v in vals}) > 1]
+
+
 def row_label(r: dict, rs: list[dict]) -> str:
     """A row's label among the rows `rs` of its table: the method, plus the data-set size where the method
-    appears at several, the protocol hash where under several protocols (e.g. another success radius),
-    and the representation config hash where with several configs."""
+    appears at several, the agent settings that differ where under several protocols (the protocol hash
+    when no agent setting differs, e.g. another success radius), the planner settings that differ, and
+    the representation config hash where with several configs."""
     same = [q for q in rs if (q["method"], q["servo"], q.get("ablation")) == (r["method"], r["servo"], r.get("ablation"))]
     label = r["method"]
     if len({tuple(q.get("data_frames") or ()) for q in same}) > 1:
         label += f" ({','.join(map(str, r.get('data_frames') or ()))} frames)"
-    if len({q.get("protocol_hash") for q in same}) > 1:
-        label += f" (protocol {str(r.get('protocol_hash'))[:8]})"
+    def settings(field: str, keys: list[str]) -> str:
+        d = r.get(field) or {}
+        return " (" + ", ".join(f"{k}={d.get(k)}" for k in keys) + ")"
+
+    if len({q.get("protocol_hash") for q in same}) > 1:  # named by the agent settings that differ, if any
+        diff = _differing(same, "agent")
+        label += settings("agent", diff) if diff else f" (protocol {str(r.get('protocol_hash'))[:8]})"
+    if len({json.dumps(q.get("planner_settings") or {}, sort_keys=True) for q in same}) > 1:
+        label += settings("planner_settings", _differing(same, "planner_settings"))
     if len({q.get("representation_config_hash") for q in same}) > 1:
         label += f" (config {str(r.get('representation_config_hash'))[:8]})"
     return label
