@@ -118,13 +118,13 @@ class LeaderboardConfig:
     """--run: after each default job, evaluate its methods again with the stuck escape off (the plain
     protocol; the trained models are reused, nothing is trained again) on --escape-off-servos"""
     escape_off_servos: tuple[str, ...] = ("learned",)
-    """--run: servos of the escape-off rows"""
+    """--run: servos of the escape-off rows (those of --servos only)"""
     cleanup: bool = False
     """--run: after each default job, evaluate its methods again after the graph clean-up (eval/cleanup.py:
     each method practises on the clean-up episodes and the edges it got stuck on are removed; the trained
     models are reused) on --cleanup-servos; rows labelled `cleanup`"""
     cleanup_servos: tuple[str, ...] = ("learned",)
-    """--run: servos of the clean-up rows"""
+    """--run: servos of the clean-up rows (those of --servos only)"""
     cleanup_failures: int = 2
     """--run: the clean-up's failures per removed edge (`--cleanup-failures` of eval/closed_loop.py)"""
     ablations: bool = True
@@ -649,10 +649,13 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
     for task in cfg.tasks if cfg.main else ():
         for seed in cfg.seeds:
             specs.append((task, seed, "", cfg.methods, cfg.servos, (), {}))
-            if cfg.escape_off:  # the same run and models, the plain protocol
-                specs.append((task, seed, ESCAPE_OFF, cfg.methods, cfg.escape_off_servos, (), {"escape": False}))
-            if cfg.cleanup:  # the same run and models, each method on its cleaned graph
-                specs.append((task, seed, CLEANUP, cfg.methods, cfg.cleanup_servos, (),
+            # the passes after it use the same run and models, on the servos the grid runs
+            off = tuple(v for v in cfg.escape_off_servos if v in cfg.servos)
+            if cfg.escape_off and off:  # the plain protocol
+                specs.append((task, seed, ESCAPE_OFF, cfg.methods, off, (), {"escape": False}))
+            clean = tuple(v for v in cfg.cleanup_servos if v in cfg.servos)
+            if cfg.cleanup and clean:  # each method on its cleaned graph
+                specs.append((task, seed, CLEANUP, cfg.methods, clean, (),
                               {"cleanup": True, "cleanup_failures": cfg.cleanup_failures}))
     if cfg.ablations:
         for task in cfg.ablation_tasks:

@@ -213,6 +213,11 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
         lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-open",), seeds=(0,), ablations=False,
                                          escape_off=False, root=tmp_path))
     assert [r[2] for r in ran] == [True]
+    ran.clear()  # a grid with the oracle servo only has no escape-off pass (its servo is not run)
+    with pytest.raises(lb.GridFailed):
+        lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-open",), seeds=(0,), ablations=False,
+                                         servos=("oracle",), root=tmp_path))
+    assert [r[2] for r in ran] == [True]
     # --cleanup adds a pass on the same run with the graph clean-up
     seen = []
     monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: seen.append(cl) or {})
