@@ -526,3 +526,10 @@ def test_cleanup_removes_the_wall_crossing_edges_the_agent_gets_stuck_on(cmaze_d
     assert clean["success"] >= plain["success"] + 0.1, (plain["success"], clean["success"], info)  # 0.80 → 1.00
     assert clean["protocol_hash"] != plain["protocol_hash"] and clean["ablation"] == "cleanup"
     assert clean["records"][0]["protocol"]["cleanup_failures"] == 1 and "cleanup" not in plain["protocol"]
+
+
+def test_cleanup_settings_out_of_range_are_one_error_line(tmp_path):
+    from eval.closed_loop import check_inputs
+    for bad in ({"cleanup_failures": 0}, {"cleanup_episodes": 0}):
+        with pytest.raises(SystemExit, match="--cleanup-failures must be >= 1"):
+            check_inputs(ClosedLoopConfig(cleanup=True, results=tmp_path, **bad))
