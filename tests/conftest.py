@@ -13,3 +13,24 @@ def _torch_threads():
         torch.set_num_threads(2)
     except ImportError:
         pass
+
+
+def _load_bench(stem: str, name: str | None = None):
+    """bench/<stem>.py as a module (bench/ is scripts, not a package), registered in sys.modules under
+    `name` (default: stem) since its dataclasses look their module up there."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / f"{stem}.py"
+    spec = importlib.util.spec_from_file_location(name or stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def load_bench():
+    """load_bench("dev_knobs") → bench/dev_knobs.py as a module."""
+    return _load_bench

@@ -1,6 +1,4 @@
 """bench/dev_knobs.py: the settings grid it evaluates and the table it rebuilds from dev records."""
-import importlib.util
-import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -13,12 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture()
-def knobs():
-    spec = importlib.util.spec_from_file_location("dev_knobs", ROOT / "bench" / "dev_knobs.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["dev_knobs"] = mod  # its dataclass looks its module up
-    spec.loader.exec_module(mod)
-    return mod
+def knobs(load_bench):
+    return load_bench("dev_knobs")
 
 
 def _recs(method, seed, success, **agent):

@@ -242,12 +242,8 @@ def test_run_with_no_jobs_is_an_error(tmp_path):
         lb.run_grid(cfg)
 
 
-def test_success_bench_checks_the_targets():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("success_rates", ROOT / "bench" / "success_rates.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["success_rates"] = mod  # its dataclass looks its module up
-    spec.loader.exec_module(mod)
+def test_success_bench_checks_the_targets(load_bench):
+    mod = load_bench("success_rates")
     row = lambda s: {"success": {"mean": s}}
     rows = {("pointmass-open", "plan2vec/greedy"): row(0.96), ("pointmass-open", "dijkstra"): row(1.0),
             ("pointmass-ring", "plan2vec/greedy"): row(0.91), ("pointmass-ring", "vae/greedy"): row(0.75),

@@ -3,30 +3,18 @@ per-episode and latency fields, and dijkstra searched once per episode and once 
 Timings themselves are not asserted (the machine is shared: any bound would flake)."""
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 STATS = {"median_ms", "mean_ms", "p90_ms", "n"}
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("planning_time_bench", ROOT / "bench" / "planning_time.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
-def result(tmp_path_factory):
+def result(tmp_path_factory, load_bench):
     pytest.importorskip("faiss")
     out = tmp_path_factory.mktemp("planning_time")
-    res = _bench().main(["--sizes", "500", "2000", "--episodes", "4", "--decisions", "10", "--ban-replans", "2",
+    res = load_bench("planning_time", "planning_time_bench").main(["--sizes", "500", "2000", "--episodes", "4", "--decisions", "10", "--ban-replans", "2",
                          "--no-progress", "--out", str(out)])
     return res, out
 

@@ -1,0 +1,197 @@
+"""Where the leaderboard grid's wall time goes, and what the whole default grid costs on this machine.
+
+    python bench/grid_time.py --add /tmp/lb/run_timings.json     # keep one `eval/leaderboard.py --run`'s timings
+    python bench/grid_time.py                                   # the table from the kept timings
+
+`eval/leaderboard.py --run` writes `<out>/run_timings.json`: per job (`<task>/seed<S>` for the default job,
+`<task>/seed<S>-escape-off` / `-cleanup` for the passes after it) the seconds of each stage it ran —
+`collect`, `train` (the graph run: local metric, graph, planning game), `rep:<name>` (each baseline that
+had to be trained), `inverse_model` (the learned servo) — and `total`; the evaluation is what is left
+(`total` minus the stages). `--add` keeps those jobs under `leaderboard/timings/<name>.json` (no machine
+paths: the jobs, their methods and servos, threads, CPU count, code version); a stage a job did not run
+(its output existed) is simply absent.
+
+The table: one line per kept job, then per task the median of each stage over the jobs that ran it and
+the projected wall time of that task's default grid (`--seeds` seeds × every stage once, plus the passes
+after each default job), then the sum over the tasks measured. Tasks without a measured job are listed
+as not measured: the projection never guesses them. Written to `leaderboard/timings/grid_time.md`
+(rebuilt byte for byte by a test).
+"""
+from __future__ import annotations
+
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from collect.atomic import write_text as atomic_write_text  # noqa: E402
+from eval.leaderboard import LeaderboardConfig  # noqa: E402
+
+OUT = ROOT / "leaderboard" / "timings"
+JOB = re.compile(r"^(?P<task>[^/]+)/seed(?P<seed>\d+)(?:-(?P<tag>.+))?$")
+
+
+@dataclass
+class GridTimeConfig:
+    add: tuple[Path, ...] = ()
+    """run_timings.json files of `eval/leaderboard.py --run` to keep under leaderboard/timings/ first"""
+    name: str | None = None
+    """file name (without .json) for a single --add (default: the code version and finish time of its last run)"""
+    seeds: int = 3
+    """seeds per task in the projected default grid"""
+    tasks: tuple[str, ...] = LeaderboardConfig.tasks
+    """tasks of the projected default grid (default: those of `eval/leaderboard.py --run`)"""
+    out: Path = OUT
+    """folder of the kept timings and of grid_time.md"""
+
+
+def parse_job(label: str) -> tuple[str, int, str]:
+    m = JOB.match(label)
+    if m is None:
+        raise ValueError(f"not a grid job label: {label!r} (expected <task>/seed<S>[-<tag>])")
+    return m["task"], int(m["seed"]), m["tag"] or "default"
+
+
+def stages(secs: dict) -> dict[str, float]:
+    """A job's seconds per stage, with `evaluate` = total minus the stages it ran."""
+    if "total" not in secs:
+        raise ValueError(f"a job's timing has no 'total': {secs}")
+    out = {k: float(v) for k, v in secs.items() if k != "total" and v is not None}
+    out["evaluate"] = round(float(secs["total"]) - sum(out.values()), 1)
+    return out
+
+
+def keep(path: Path, out: Path, name: str | None = None) -> Path:
+    """Copy the jobs of one run_timings.json (every run it holds) to out/<name>.json, without paths."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"error: {path}: not a readable run_timings.json ({e})")
+    runs = d.get("runs") or [d]
+    kept = []
+    for r in runs:
+        if not isinstance(r.get("jobs"), dict):
+            raise SystemExit(f"error: {path}: a run without 'jobs' (not written by eval/leaderboard.py --run)")
+        for label in r["jobs"]:
+            try:
+                parse_job(label)
+            except ValueError as e:
+                raise SystemExit(f"error: {path}: {e}")
+        c = r.get("config") or {}
+        kept.append({"jobs": r["jobs"], "total_s": r.get("total_s"), "cpu_count": r.get("cpu_count"),
+                     "code_version": r.get("code_version"), "finished": r.get("finished"),
+                     "threads": c.get("threads"), "methods": c.get("methods"), "servos": c.get("servos"),
+                     "frames": c.get("frames")})
+    if name is None:
+        last = kept[-1]
+        name = f"{last.get('code_version') or 'unknown'}-{(last.get('finished') or 'unknown').replace(':', '')}"
+    target = Path(out) / f"{name}.json"
+    atomic_write_text(target, json.dumps({"runs": kept}, indent=1, sort_keys=True) + "\n")
+    return target
+
+
+def load(out: Path) -> list[dict]:
+    """Every kept job: task, seed, tag, stages, methods, threads, cpu_count, file (later files win per job)."""
+    jobs: dict[tuple, dict] = {}
+    for p in sorted(Path(out).glob("*.json")):
+        try:
+            d = json.loads(p.read_text())
+        except ValueError as e:
+            raise SystemExit(f"error: {p}: not valid JSON ({e})")
+        for r in d.get("runs", []):
+            for label, secs in r["jobs"].items():
+                task, seed, tag = parse_job(label)
+                jobs[(task, seed, tag)] = {"task": task, "seed": seed, "tag": tag, "stages": stages(secs),
+                                           "total": float(secs["total"]), "methods": r.get("methods") or [],
+                                           "threads": r.get("threads"), "cpu_count": r.get("cpu_count"),
+                                           "file": p.name}
+    return [jobs[k] for k in sorted(jobs)]
+
+
+def fmt(s: float | None) -> str:
+    if s is None:
+        return "–"
+    return f"{s / 60:.1f}"
+
+
+def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float | None]:
+    """Per task: the median seconds of each stage (over its jobs that ran it; the passes as one stage per
+    tag) and the projected default-grid wall time = seeds × their sum. Returns (per task, total over the
+    measured tasks, or None when none is measured)."""
+    per = {}
+    for task in tasks:
+        mine = [j for j in jobs if j["task"] == task]
+        if not mine:
+            continue
+        parts: dict[str, list[float]] = {}
+        for j in mine:
+            if j["tag"] == "default":
+                for k, v in j["stages"].items():
+                    parts.setdefault(k, []).append(v)
+            else:
+                parts.setdefault(f"pass:{j['tag']}", []).append(j["total"])
+        med = {k: float(np.median(v)) for k, v in sorted(parts.items())}
+        per[task] = {"stages": med, "per_seed": sum(med.values()), "grid": seeds * sum(med.values()),
+                     "jobs": len(mine)}
+    total = sum(p["grid"] for p in per.values()) if per else None
+    return per, total
+
+
+def table(cfg: GridTimeConfig) -> str:
+    jobs = load(cfg.out)
+    if not jobs:
+        raise SystemExit(f"error: no kept timings under {cfg.out}; add one with --add <out>/run_timings.json")
+    cols = sorted({k for j in jobs for k in j["stages"]} - {"evaluate"}, key=lambda k: (k != "collect", k != "train", k))
+    cols.append("evaluate")
+    lines = ["# Where the grid's wall time goes", "",
+             "Built by `python bench/grid_time.py` from the timings of `eval/leaderboard.py --run` kept in "
+             "`leaderboard/timings/` (minutes; a stage a job did not run — its output existed — is `–`; "
+             "`evaluate` = the job's wall time minus its stages: every method on the test episodes, both servos).", "",
+             "| job | threads | CPUs | " + " | ".join(cols) + " | total |",
+             "|---|---|---|" + "---|" * len(cols) + "---|"]
+    for j in jobs:
+        cells = [fmt(j["stages"].get(c)) for c in cols]
+        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {j['threads']} | {j['cpu_count']} | "
+                     + " | ".join(cells) + f" | {fmt(j['total'])} |")
+    per, total = project(jobs, cfg.tasks, cfg.seeds)
+    lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
+              "Per task: the median of each stage over the kept jobs that ran it, summed per seed, times "
+              f"{cfg.seeds}. Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
+              "share the cores and are not faster in total.", "",
+              "| task | kept jobs | per seed (min) | grid (h) | largest stages |", "|---|---|---|---|---|"]
+    for task in cfg.tasks:
+        if task not in per:
+            lines.append(f"| {task} | 0 | not measured | not measured | |")
+            continue
+        p = per[task]
+        top = sorted(p["stages"].items(), key=lambda kv: -kv[1])[:4]
+        big = ", ".join(f"{k} {v / 60:.1f} min ({100 * v / p['per_seed']:.0f} %)" for k, v in top)
+        lines.append(f"| {task} | {p['jobs']} | {p['per_seed'] / 60:.1f} | {p['grid'] / 3600:.2f} | {big} |")
+    missing = [t for t in cfg.tasks if t not in per]
+    lines += ["", f"Measured tasks together: **{total / 3600:.2f} h**" + (
+        f"; not measured: {', '.join(missing)}." if missing else ".") if total is not None else "No task measured."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> str:
+    import tyro
+
+    cfg = tyro.cli(GridTimeConfig, args=argv)
+    if cfg.name is not None and len(cfg.add) != 1:
+        raise SystemExit("error: --name names a single --add")
+    for p in cfg.add:
+        print(f"[grid_time] kept {p} as {keep(p, cfg.out, cfg.name)}")
+    text = table(cfg)
+    atomic_write_text(Path(cfg.out) / "grid_time.md", text)
+    print(text)
+    return text
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""bench/grid_time.py: the grid's wall time per stage, kept from eval/leaderboard.py --run, projected per task."""
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def gt(load_bench):
+    return load_bench("grid_time")
+
+
+def _timings(path: Path, jobs: dict) -> Path:
+    path.write_text(json.dumps({"total_s": 1.0, "jobs": jobs, "runs": [
+        {"total_s": 1.0, "jobs": jobs, "cpu_count": 2, "code_version": "abc1234", "finished": "2026-12-17T08:00:00",
+         "config": {"threads": 2, "methods": ["plan2vec/greedy", "dijkstra"], "servos": ["learned"], "frames": 20000,
+                    "results": "/some/machine/path"}}]}))
+    return path
+
+
+def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_medians(gt, tmp_path):
+    src = _timings(tmp_path / "run_timings.json", {
+        "pointmass-open/seed0": {"collect": 60.0, "train": 300.0, "rep:hilp": 600.0, "total": 1200.0},
+        "pointmass-open/seed1": {"collect": 120.0, "train": 500.0, "total": 900.0},  # hilp existed: not run
+        "pointmass-open/seed0-escape-off": {"total": 120.0},
+        "pointmass-open/seed1-escape-off": {"total": 180.0}})
+    out = tmp_path / "timings"
+    kept = gt.keep(src, out, "t")
+    assert "/some/machine/path" not in kept.read_text()
+    jobs = gt.load(out)
+    by = {(j["seed"], j["tag"]): j for j in jobs}
+    assert by[(0, "default")]["stages"]["evaluate"] == pytest.approx(240.0)
+    assert by[(1, "default")]["stages"]["evaluate"] == pytest.approx(280.0)
+    per, total = gt.project(jobs, ("pointmass-open", "rope"), seeds=3)
+    # medians: collect 90, train 400, rep:hilp 600 (one job ran it), evaluate 260, escape-off pass 150
+    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 600 + 260 + 150)
+    assert total == pytest.approx(3 * 1500)
+    assert "rope" not in per
+    text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "rope")))
+    assert "| rope | 0 | not measured |" in text and "not measured: rope" in text
+
+
+def test_a_file_that_is_not_a_grid_timing_is_an_error_naming_it(gt, tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text("{not json")
+    with pytest.raises(SystemExit, match="broken.json"):
+        gt.keep(bad, tmp_path / "out")
+    odd = _timings(tmp_path / "odd.json", {"pointmass-open": {"total": 1.0}})
+    with pytest.raises(SystemExit, match=r"odd\.json.*not a grid job label"):
+        gt.keep(odd, tmp_path / "out")
+
+
+def test_the_committed_grid_time_table_rebuilds_from_the_kept_timings(gt):
+    out = ROOT / "leaderboard" / "timings"
+    if not list(out.glob("*.json")):
+        pytest.skip("no kept timings committed")
+    assert gt.table(gt.GridTimeConfig()) == (out / "grid_time.md").read_text()
