@@ -11,9 +11,9 @@ had to be trained), `inverse_model` (the learned servo) — and `total`; the eva
 paths: the jobs, their methods and servos, threads, CPU count, code version); a stage a job did not run
 (its output existed) is simply absent.
 
-The table: one line per kept job, then per task the median of each stage over the jobs that ran it and
-the projected wall time of that task's default grid (`--seeds` seeds × every stage once, plus the passes
-after each default job), then the sum over the tasks measured. Tasks without a measured job are listed
+The table: one line per kept job (summed over the kept runs that ran a part of it), then per task the median of each stage over the jobs that ran it and
+the projected wall time of that task's default grid (`--seeds` seeds × every stage once, plus the
+escape-off pass after each default job; the opt-in clean-up pass is listed, not projected), then the sum over the tasks measured. Tasks without a measured job are listed
 as not measured: the projection never guesses them. Written to `leaderboard/timings/grid_time.md`
 (rebuilt byte for byte by a test).
 """
@@ -31,9 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from collect.atomic import write_text as atomic_write_text  # noqa: E402
-from eval.leaderboard import LeaderboardConfig  # noqa: E402
+from eval.leaderboard import ESCAPE_OFF, LeaderboardConfig  # noqa: E402
 
 OUT = ROOT / "leaderboard" / "timings"
+PASSES = (ESCAPE_OFF,)  # the passes the default grid runs after each default job (the clean-up is opt-in)
 JOB = re.compile(r"^(?P<task>[^/]+)/seed(?P<seed>\d+)(?:-(?P<tag>.+))?$")
 
 
@@ -97,7 +98,8 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
 
 
 def load(out: Path) -> list[dict]:
-    """Every kept job: task, seed, tag, stages, methods, threads, cpu_count, file (later files win per job)."""
+    """Every kept job (task, seed, tag), summed over the kept runs that ran a part of it (the grid is often
+    run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs."""
     jobs: dict[tuple, dict] = {}
     for p in sorted(Path(out).glob("*.json")):
         try:
@@ -107,11 +109,23 @@ def load(out: Path) -> list[dict]:
         for r in d.get("runs", []):
             for label, secs in r["jobs"].items():
                 task, seed, tag = parse_job(label)
-                jobs[(task, seed, tag)] = {"task": task, "seed": seed, "tag": tag, "stages": stages(secs),
-                                           "total": float(secs["total"]), "methods": r.get("methods") or [],
-                                           "threads": r.get("threads"), "cpu_count": r.get("cpu_count"),
-                                           "file": p.name}
-    return [jobs[k] for k in sorted(jobs)]
+                j = jobs.setdefault((task, seed, tag), {"task": task, "seed": seed, "tag": tag, "stages": {},
+                                                        "total": 0.0, "methods": [], "threads": set(),
+                                                        "cpu_count": set(), "runs": 0})
+                for k, v in stages(secs).items():
+                    j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
+                j["total"] += float(secs["total"])
+                j["methods"] += [m for m in r.get("methods") or [] if m not in j["methods"]]
+                j["threads"].add(r.get("threads"))
+                j["cpu_count"].add(r.get("cpu_count"))
+                j["runs"] += 1
+    out_jobs = []
+    for k in sorted(jobs):
+        j = jobs[k]
+        j["threads"] = "/".join(str(t) for t in sorted(j["threads"], key=str))
+        j["cpu_count"] = "/".join(str(c) for c in sorted(j["cpu_count"], key=str))
+        out_jobs.append(j)
+    return out_jobs
 
 
 def fmt(s: float | None) -> str:
@@ -121,24 +135,32 @@ def fmt(s: float | None) -> str:
 
 
 def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float | None]:
-    """Per task: the median seconds of each stage (over its jobs that ran it; the passes as one stage per
-    tag) and the projected default-grid wall time = seeds × their sum. Returns (per task, total over the
-    measured tasks, or None when none is measured)."""
+    """Per task: the median seconds of each stage (over its jobs that ran it; each pass of PASSES as one
+    stage) and the projected default-grid wall time = seeds × their sum. A stage that some task's jobs ran
+    but this task's did not (e.g. its graph run was trained in an earlier, unkept run) is taken from the
+    median over the other tasks and named in `borrowed`. Returns (per task, total over the measured
+    tasks, or None when none is measured)."""
+    def parts_of(js):
+        parts: dict[str, list[float]] = {}
+        for j in js:
+            if j["tag"] == "default":
+                for k, v in j["stages"].items():
+                    parts.setdefault(k, []).append(v)
+            elif j["tag"] in PASSES:
+                parts.setdefault(f"pass:{j['tag']}", []).append(j["total"])
+        return parts
+
+    everywhere = parts_of(jobs)
     per = {}
     for task in tasks:
         mine = [j for j in jobs if j["task"] == task]
         if not mine:
             continue
-        parts: dict[str, list[float]] = {}
-        for j in mine:
-            if j["tag"] == "default":
-                for k, v in j["stages"].items():
-                    parts.setdefault(k, []).append(v)
-            else:
-                parts.setdefault(f"pass:{j['tag']}", []).append(j["total"])
-        med = {k: float(np.median(v)) for k, v in sorted(parts.items())}
+        parts = parts_of(mine)
+        borrowed = sorted(set(everywhere) - set(parts))
+        med = {k: float(np.median(parts.get(k) or everywhere[k])) for k in sorted(set(parts) | set(borrowed))}
         per[task] = {"stages": med, "per_seed": sum(med.values()), "grid": seeds * sum(med.values()),
-                     "jobs": len(mine)}
+                     "jobs": len(mine), "borrowed": borrowed}
     total = sum(p["grid"] for p in per.values()) if per else None
     return per, total
 
@@ -153,11 +175,11 @@ def table(cfg: GridTimeConfig) -> str:
              "Built by `python bench/grid_time.py` from the timings of `eval/leaderboard.py --run` kept in "
              "`leaderboard/timings/` (minutes; a stage a job did not run — its output existed — is `–`; "
              "`evaluate` = the job's wall time minus its stages: every method on the test episodes, both servos).", "",
-             "| job | threads | CPUs | " + " | ".join(cols) + " | total |",
-             "|---|---|---|" + "---|" * len(cols) + "---|"]
+             "| job | methods | threads | CPUs | " + " | ".join(cols) + " | total |",
+             "|---|---|---|---|" + "---|" * len(cols) + "---|"]
     for j in jobs:
         cells = [fmt(j["stages"].get(c)) for c in cols]
-        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {j['threads']} | {j['cpu_count']} | "
+        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | "
                      + " | ".join(cells) + f" | {fmt(j['total'])} |")
     per, total = project(jobs, cfg.tasks, cfg.seeds)
     lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
@@ -172,6 +194,8 @@ def table(cfg: GridTimeConfig) -> str:
         p = per[task]
         top = sorted(p["stages"].items(), key=lambda kv: -kv[1])[:4]
         big = ", ".join(f"{k} {v / 60:.1f} min ({100 * v / p['per_seed']:.0f} %)" for k, v in top)
+        if p["borrowed"]:
+            big += f"; from other tasks: {', '.join(p['borrowed'])}"
         lines.append(f"| {task} | {p['jobs']} | {p['per_seed'] / 60:.1f} | {p['grid'] / 3600:.2f} | {big} |")
     missing = [t for t in cfg.tasks if t not in per]
     lines += ["", f"Measured tasks together: **{total / 3600:.2f} h**" + (

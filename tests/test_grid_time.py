@@ -25,7 +25,8 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
         "pointmass-open/seed0": {"collect": 60.0, "train": 300.0, "rep:hilp": 600.0, "total": 1200.0},
         "pointmass-open/seed1": {"collect": 120.0, "train": 500.0, "total": 900.0},  # hilp existed: not run
         "pointmass-open/seed0-escape-off": {"total": 120.0},
-        "pointmass-open/seed1-escape-off": {"total": 180.0}})
+        "pointmass-open/seed1-escape-off": {"total": 180.0},
+        "pointmass-open/seed1-cleanup": {"total": 999.0}})  # opt-in: listed, not projected
     out = tmp_path / "timings"
     kept = gt.keep(src, out, "t")
     assert "/some/machine/path" not in kept.read_text()
@@ -33,11 +34,25 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
     by = {(j["seed"], j["tag"]): j for j in jobs}
     assert by[(0, "default")]["stages"]["evaluate"] == pytest.approx(240.0)
     assert by[(1, "default")]["stages"]["evaluate"] == pytest.approx(280.0)
+    # a second run of the same job (other methods) adds its seconds to the job's
+    _timings(tmp_path / "more.json", {"pointmass-open/seed1": {"rep:hilp": 500.0, "total": 560.0}})
+    gt.keep(tmp_path / "more.json", out, "u")
+    jobs = gt.load(out)
+    by = {(j["seed"], j["tag"]): j for j in jobs}
+    assert by[(1, "default")]["stages"] == {"collect": 120.0, "train": 500.0, "rep:hilp": 500.0, "evaluate": 340.0}
+    assert by[(1, "default")]["runs"] == 2
     per, total = gt.project(jobs, ("pointmass-open", "rope"), seeds=3)
-    # medians: collect 90, train 400, rep:hilp 600 (one job ran it), evaluate 260, escape-off pass 150
-    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 600 + 260 + 150)
-    assert total == pytest.approx(3 * 1500)
+    # medians: collect 90, train 400, rep:hilp 550, evaluate (240, 340) 290, escape-off pass 150
+    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 550 + 290 + 150)
+    assert total == pytest.approx(3 * 1480)
     assert "rope" not in per
+    # a task whose jobs did not run a stage borrows it from the other tasks, and says so
+    _timings(tmp_path / "ring.json", {"pointmass-ring/seed0": {"rep:hilp": 700.0, "total": 1000.0}})
+    gt.keep(tmp_path / "ring.json", out, "v")
+    per, _ = gt.project(gt.load(out), ("pointmass-open", "pointmass-ring"), seeds=3)
+    assert per["pointmass-ring"]["borrowed"] == ["collect", "pass:escape-off", "train"]
+    assert per["pointmass-ring"]["per_seed"] == pytest.approx(90 + 400 + 700 + 300 + 150)
+    (out / "v.json").unlink()
     text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "rope")))
     assert "| rope | 0 | not measured |" in text and "not measured: rope" in text
 
