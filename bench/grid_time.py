@@ -136,19 +136,26 @@ def fmt(s: float | None) -> str:
 
 def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float | None]:
     """Per task: the median seconds of each stage (over its jobs that ran it; each pass of PASSES as one
-    stage) and the projected default-grid wall time = seeds × their sum. A stage that some task's jobs ran
+    stage; evaluations as seconds per method evaluated, times the number of methods any kept job
+    evaluated) and the projected default-grid wall time = seeds × their sum. A stage that some task's jobs ran
     but this task's did not (e.g. its graph run was trained in an earlier, unkept run) is taken from the
     median over the other tasks and named in `borrowed`. Returns (per task, total over the measured
     tasks, or None when none is measured)."""
-    def parts_of(js):
+    methods = sorted({m for j in jobs for m in j["methods"]})
+
+    def parts_of(js):  # evaluations per method evaluated (jobs evaluate different numbers of methods)
         parts: dict[str, list[float]] = {}
         for j in js:
+            n = max(len(j["methods"]), 1)
             if j["tag"] == "default":
                 for k, v in j["stages"].items():
-                    parts.setdefault(k, []).append(v)
+                    parts.setdefault(k, []).append(v / n if k == "evaluate" else v)
             elif j["tag"] in PASSES:
-                parts.setdefault(f"pass:{j['tag']}", []).append(j["total"])
+                parts.setdefault(f"pass:{j['tag']}", []).append(j["total"] / n)
         return parts
+
+    def seconds(k, v):  # a stage's projected seconds: the evaluations for every method measured anywhere
+        return v * len(methods) if k == "evaluate" or k.startswith("pass:") else v
 
     everywhere = parts_of(jobs)
     per = {}
@@ -158,9 +165,9 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
             continue
         parts = parts_of(mine)
         borrowed = sorted(set(everywhere) - set(parts))
-        med = {k: float(np.median(parts.get(k) or everywhere[k])) for k in sorted(set(parts) | set(borrowed))}
+        med = {k: seconds(k, float(np.median(parts.get(k) or everywhere[k]))) for k in sorted(set(parts) | set(borrowed))}
         per[task] = {"stages": med, "per_seed": sum(med.values()), "grid": seeds * sum(med.values()),
-                     "jobs": len(mine), "borrowed": borrowed}
+                     "jobs": len(mine), "borrowed": borrowed, "methods": methods}
     total = sum(p["grid"] for p in per.values()) if per else None
     return per, total
 
@@ -184,7 +191,9 @@ def table(cfg: GridTimeConfig) -> str:
     per, total = project(jobs, cfg.tasks, cfg.seeds)
     lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
               "Per task: the median of each stage over the kept jobs that ran it, summed per seed, times "
-              f"{cfg.seeds}. Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
+              f"{cfg.seeds}; the evaluations and passes as the median seconds per method evaluated, times the "
+              f"{len(next(iter(per.values()))['methods']) if per else 0} methods the kept jobs evaluated "
+              f"({', '.join(next(iter(per.values()))['methods']) if per else ''}). Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
               "share the cores and are not faster in total.", "",
               "| task | kept jobs | per seed (min) | grid (h) | largest stages |", "|---|---|---|---|---|"]
     for task in cfg.tasks:

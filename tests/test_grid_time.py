@@ -42,8 +42,9 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
     assert by[(1, "default")]["stages"] == {"collect": 120.0, "train": 500.0, "rep:hilp": 500.0, "evaluate": 340.0}
     assert by[(1, "default")]["runs"] == 2
     per, total = gt.project(jobs, ("pointmass-open", "rope"), seeds=3)
-    # medians: collect 90, train 400, rep:hilp 550, evaluate (240, 340) 290, escape-off pass 150
-    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 550 + 290 + 150)
+    # medians: collect 90, train 400, rep:hilp 550; evaluations per method (2 methods): (120, 170) → 145,
+    # escape-off pass (60, 90) → 75; times the 2 methods
+    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 550 + 2 * 145 + 2 * 75)
     assert total == pytest.approx(3 * 1480)
     assert "rope" not in per
     # a task whose jobs did not run a stage borrows it from the other tasks, and says so
@@ -51,7 +52,7 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
     gt.keep(tmp_path / "ring.json", out, "v")
     per, _ = gt.project(gt.load(out), ("pointmass-open", "pointmass-ring"), seeds=3)
     assert per["pointmass-ring"]["borrowed"] == ["collect", "pass:escape-off", "train"]
-    assert per["pointmass-ring"]["per_seed"] == pytest.approx(90 + 400 + 700 + 300 + 150)
+    assert per["pointmass-ring"]["per_seed"] == pytest.approx(90 + 400 + 700 + 300 + 2 * 75)
     (out / "v.json").unlink()
     text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "rope")))
     assert "| rope | 0 | not measured |" in text and "not measured: rope" in text
