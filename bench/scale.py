@@ -176,7 +176,7 @@ def run_size(args, frames: int) -> dict:
         "inverse": [py, "-m", "eval.inverse_model", "--data", str(data), "--out", str(run), "--threads", str(w)],
         "evaluate": [py, "eval/closed_loop.py", "--task", task, "--data", str(data), "--run", str(run),
                      "--seed", str(seed), "--methods", *args.methods, "--servos", "learned", "oracle",
-                     "--results", str(results), "--gifs", "0", "--threads", str(w),
+                     "--results", str(results), "--gifs", "0", "--threads", str(w), "--eval-workers", "1",
                      "--inverse-model", str(run / "inverse_model.pt")],
     }
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}

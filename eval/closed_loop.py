@@ -143,6 +143,11 @@ class ClosedLoopConfig:
     """torch CPU threads for training what is missing (recorded: numerics depend on it)"""
     eval_threads: int = 1
     """torch CPU threads while evaluating (one image per call: more threads only spin)"""
+    eval_workers: int = 0
+    """processes that evaluate the (method, servo) jobs side by side, each taking the next job not yet
+    taken (the result files are the same as with one; 0: the available CPU cores, but one for a short
+    evaluation — fewer than 100 episodes in all — or a data set over 200k frames, where each process's
+    memory counts)"""
     progress: bool = True
     """progress bars"""
 
@@ -584,7 +589,8 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     stem = result_stem(base["identity"]) if "identity" in base else f"{method.name.replace('/', '-')}--{servo_name}"
     base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
     records = []
-    bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True,
+               position=_BAR_POSITION, leave=_BAR_POSITION == 0)
     for k, ep in enumerate(bar):
         gimg = goal_image(env, ep)
         match = check_goal_image(ep, gimg, es.task)
@@ -639,10 +645,70 @@ def variant_label(models, representation, escape: bool = True, cleanup: bool = F
     return "-".join(parts) or "default"
 
 
+PARALLEL_MIN_EPISODES = 100  # auto --eval-workers: below this many episodes in all, one process (spawning costs seconds)
+PARALLEL_MAX_FRAMES = 200_000  # auto --eval-workers: above this many frames, one process (each holds its own models)
+
+
+def eval_workers(cfg: ClosedLoopConfig, n_jobs: int, n_episodes: int, frames: int) -> int:
+    """How many processes evaluate: --eval-workers, or for 0 the CPU cores (at most one per job), one for a
+    short evaluation or a large data set."""
+    if cfg.eval_workers < 0:
+        raise ValueError(f"--eval-workers {cfg.eval_workers}: expected 0 (auto) or a number of processes")
+    if cfg.eval_workers:
+        return max(1, min(cfg.eval_workers, n_jobs))
+    if n_jobs * n_episodes < PARALLEL_MIN_EPISODES or frames > PARALLEL_MAX_FRAMES:
+        return 1
+    return max(1, min(os.cpu_count() or 1, n_jobs))
+
+
+def _eval_worker(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
+                 taken, position: int) -> None:
+    """One evaluation process: runs the jobs it takes first (`taken`: a shared flag per job)."""
+    def take(k: int) -> bool:
+        with taken.get_lock():
+            if taken[k]:
+                return False
+            taken[k] = 1
+            return True
+    global _BAR_POSITION
+    _BAR_POSITION = position
+    evaluate(cfg, data, run, inverse_path, _take=take)
+
+
+_BAR_POSITION = 0  # progress-bar row of this evaluation process
+
+
+def _evaluate_in_parallel(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
+                          n_jobs: int, workers: int) -> None:
+    """Evaluate every job with `workers` spawned processes (each loads the data set and models itself);
+    the caller then reads the complete result files. A failed process is an error naming it."""
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")  # no fork: torch, faiss and the renderer's GL context do not survive one
+    taken = ctx.Array("b", n_jobs)
+    procs = [ctx.Process(target=_eval_worker, args=(cfg, data, run, inverse_path, taken, w),
+                         name=f"closed-loop evaluation {w + 1}/{workers}") for w in range(workers)]
+    print(f"[closed loop] evaluating {n_jobs} jobs with {workers} processes", flush=True)
+    for pr in procs:
+        pr.start()
+    try:
+        for pr in procs:
+            pr.join()
+    finally:
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+    failed = [f"{pr.name} (exit {pr.exitcode})" for pr in procs if pr.exitcode != 0]
+    if failed:
+        raise SystemExit(f"error: {', '.join(failed)} failed (its message is above); complete result files are "
+                         f"kept and the next run resumes from them")
+
+
 def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
-             models=None, episode_set=None) -> list[dict]:
+             models=None, episode_set=None, _take=None) -> list[dict]:
     """Every job of cfg on the fixed episodes (`episode_set` overrides the task's committed set, for
-    tests); returns the summaries (reusing complete result files)."""
+    tests); returns the summaries (reusing complete result files). With several --eval-workers (and no
+    `models` or `episode_set` given) the jobs are first run by that many processes.
+    `_take(k)`: in such a process, whether it takes job k (False: another one does)."""
     import torch
 
     import sim
@@ -662,6 +728,11 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
                                                                       progress=cfg.progress)
     n = min(cfg.episodes or len(es.episodes), len(es.episodes))
+    if _take is None and models is None and episode_set is None:
+        workers = eval_workers(cfg, len(all_jobs), n, len(ds))
+        if workers > 1:
+            _evaluate_in_parallel(cfg, data, run, inverse_path, len(all_jobs), workers)
+            cfg = dataclasses.replace(cfg, overwrite=False)  # what they wrote is read back, not redone
     env = sim.make(cfg.task)
     reps = representations_of(cfg)
     if models is None and run is not None and (run / "graph.npz").exists():
@@ -681,7 +752,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     summaries, step_change = [], None
     out_dir = Path(cfg.results) / cfg.task
     job_cfg = cfg
-    for method, servo in all_jobs:
+    for k, (method, servo) in enumerate(all_jobs):
         cfg = job_cfg
         if cfg.cleanup and (method.planner == "oracle" or models is None):
             cfg = dataclasses.replace(cfg, cleanup=False)  # the ground-truth graph has nothing to clean
@@ -712,9 +783,12 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         stem = result_stem(ident)
         recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, key)
         if recs is not None:
-            print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
-            summaries.append({**recs[0], **summarise(recs), "records": recs})
+            if _take is None:
+                print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
+                summaries.append({**recs[0], **summarise(recs), "records": recs})
             continue
+        if _take is not None and not _take(k):
+            continue  # another evaluation process has it
         if cfg.escape and step_change is None:
             step_change = image_step_change(ds)  # once for every job of this data set
         recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,

@@ -558,7 +558,7 @@ def _run_job(cl, threads: int | None = None, after=None) -> dict:
         import torch
         torch.set_num_threads(threads)
         os.environ["OMP_NUM_THREADS"] = str(threads)  # for the trainings it starts as subprocesses
-        cl = dataclasses.replace(cl, threads=threads)
+        cl = dataclasses.replace(cl, threads=threads, eval_workers=cl.eval_workers or threads)  # the CPUs it holds
     try:
         data, run, inv, secs = prepare(cl)
         evaluate(cl, data, run, inv)

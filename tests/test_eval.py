@@ -6,6 +6,7 @@ regenerated, and planners over a "latent = state" fake run (a test fixture, neve
 their goals.
 """
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -309,6 +310,41 @@ def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):
     assert "reusing it" in again.stdout
 
 
+def _without_times(recs):
+    return [{k: v for k, v in r.items() if not (k.endswith("_ms") or "_ms_" in k or k.startswith("plan_ms"))}
+            for r in recs]
+
+
+def test_evaluation_processes_write_the_same_records_as_one(open_ds, tmp_path):
+    """--eval-workers 2 splits the jobs over two processes; every record but its timings is the same."""
+    got = {}
+    for w in (1, 2):
+        res = tmp_path / f"w{w}"
+        out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
+                        "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--episodes", "12",
+                        "--no-progress", "--eval-workers", str(w)])
+        assert ("with 2 processes" in out.stdout) == (w == 2), out.stdout[-2000:]
+        files = sorted((res / "pointmass-open").glob("*.jsonl"))
+        got[w] = {p.name: _without_times([json.loads(l) for l in p.read_text().splitlines()]) for p in files}
+        assert "| oracle | oracle |" in out.stdout and "| random | oracle |" in out.stdout
+    assert set(got[1]) == set(got[2]) and len(got[1]) == 2
+    for name in got[1]:
+        assert got[1][name] == got[2][name], name
+        assert len(got[2][name]) == 12
+
+
+def test_eval_workers_auto_is_one_for_short_or_large_evaluations():
+    from eval.closed_loop import eval_workers
+    cfg = ClosedLoopConfig()
+    assert eval_workers(cfg, n_jobs=3, n_episodes=10, frames=20000) == 1  # 30 episodes: not worth a spawn
+    assert eval_workers(cfg, n_jobs=1, n_episodes=100, frames=20000) == 1  # one job
+    assert eval_workers(cfg, n_jobs=20, n_episodes=100, frames=20000) == min(os.cpu_count() or 1, 20)
+    assert eval_workers(cfg, n_jobs=20, n_episodes=100, frames=1_000_000) == 1  # each process holds the models
+    assert eval_workers(ClosedLoopConfig(eval_workers=3), n_jobs=2, n_episodes=5, frames=10) == 2
+    with pytest.raises(ValueError, match="--eval-workers -1"):
+        eval_workers(ClosedLoopConfig(eval_workers=-1), n_jobs=2, n_episodes=100, frames=10)
+
+
 # ---- a "latent = state" fake run (test fixture only) --------------------------------------
 def _centroid_positions(env, images):
     """Position of the (orange) mass from its pixels: the fixture's stand-in for learned encoders."""
@@ -409,8 +445,10 @@ def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
     out = _run_cli(["--data", str(tmp_path / "data"), "--collect-missing", "--frames", "1500",
                     "--run", str(tmp_path / "run"),
                     "--train-args=--local-metric.steps 60 --vi.updates 50 --no-figures", "--rep-args", "vae=--steps 20",
-                    "--inverse.steps", "40", "--episodes", "2", "--gifs", "1", "--results", str(res), "--no-progress"],
+                    "--inverse.steps", "40", "--episodes", "2", "--gifs", "1", "--results", str(res), "--no-progress",
+                    "--eval-workers", "2"],  # the trained models load in each evaluation process
                    timeout=1200)
+    assert "with 2 processes" in out.stdout
     for f in ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy", "inverse_model.pt"):
         assert (tmp_path / "run" / f).exists(), f
     vae_dirs = list((tmp_path / "run" / "reps").glob("vae-*-s0"))
