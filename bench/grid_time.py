@@ -88,7 +88,9 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
         kept.append({"jobs": r["jobs"], "total_s": r.get("total_s"), "cpu_count": r.get("cpu_count"),
                      "code_version": r.get("code_version"), "finished": r.get("finished"),
                      "threads": c.get("threads"), "methods": c.get("methods"), "servos": c.get("servos"),
-                     "frames": c.get("frames")})
+                     "frames": c.get("frames"),
+                     # evaluation processes; runs before eval/leaderboard.py recorded them evaluated in one
+                     "eval_processes": int(r.get("eval_processes") or 1)})
     if name is None:
         last = kept[-1]
         name = f"{last.get('code_version') or 'unknown'}-{(last.get('finished') or 'unknown').replace(':', '')}"
@@ -111,7 +113,7 @@ def load(out: Path) -> list[dict]:
                 task, seed, tag = parse_job(label)
                 j = jobs.setdefault((task, seed, tag), {"task": task, "seed": seed, "tag": tag, "stages": {},
                                                         "total": 0.0, "methods": [], "threads": set(),
-                                                        "cpu_count": set(), "runs": 0})
+                                                        "cpu_count": set(), "runs": 0, "eval_processes": 1})
                 for k, v in stages(secs).items():
                     j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
                 j["total"] += float(secs["total"])
@@ -119,6 +121,7 @@ def load(out: Path) -> list[dict]:
                 j["threads"].add(r.get("threads"))
                 j["cpu_count"].add(r.get("cpu_count"))
                 j["runs"] += 1
+                j["eval_processes"] = max(j["eval_processes"], int(r.get("eval_processes") or 1))
     out_jobs = []
     for k in sorted(jobs):
         j = jobs[k]
@@ -137,20 +140,26 @@ def fmt(s: float | None) -> str:
 def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float | None]:
     """Per task: the median seconds of each stage (over its jobs that ran it; each pass of PASSES as one
     stage; evaluations as seconds per method evaluated, times the number of methods any kept job
-    evaluated) and the projected default-grid wall time = seeds × their sum. A stage that some task's jobs ran
-    but this task's did not (e.g. its graph run was trained in an earlier, unkept run) is taken from the
-    median over the other tasks and named in `borrowed`. Returns (per task, total over the measured
-    tasks, or None when none is measured)."""
+    evaluated) and the projected default-grid wall time = seeds × their sum. Evaluations come only from
+    the jobs that evaluated with the most processes any kept job used (the grid's default: the CPU cores).
+    A stage that some task's jobs ran but this task's did not (e.g. its graph run was trained in an
+    earlier, unkept run) is taken from the median over the other tasks and named in `borrowed`. Returns
+    (per task, total over the measured tasks, or None when none is measured)."""
     methods = sorted({m for j in jobs for m in j["methods"]})
+    procs = max((j["eval_processes"] for j in jobs), default=1)
 
     def parts_of(js):  # evaluations per method evaluated (jobs evaluate different numbers of methods)
         parts: dict[str, list[float]] = {}
         for j in js:
             n = max(len(j["methods"]), 1)
+            evals = j["eval_processes"] == procs
             if j["tag"] == "default":
                 for k, v in j["stages"].items():
-                    parts.setdefault(k, []).append(v / n if k == "evaluate" else v)
-            elif j["tag"] in PASSES:
+                    if k != "evaluate":
+                        parts.setdefault(k, []).append(v)
+                    elif evals:
+                        parts.setdefault(k, []).append(v / n)
+            elif j["tag"] in PASSES and evals:
                 parts.setdefault(f"pass:{j['tag']}", []).append(j["total"] / n)
         return parts
 
@@ -167,7 +176,7 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
         borrowed = sorted(set(everywhere) - set(parts))
         med = {k: seconds(k, float(np.median(parts.get(k) or everywhere[k]))) for k in sorted(set(parts) | set(borrowed))}
         per[task] = {"stages": med, "per_seed": sum(med.values()), "grid": seeds * sum(med.values()),
-                     "jobs": len(mine), "borrowed": borrowed, "methods": methods}
+                     "jobs": len(mine), "borrowed": borrowed, "methods": methods, "eval_processes": procs}
     total = sum(p["grid"] for p in per.values()) if per else None
     return per, total
 
@@ -182,18 +191,18 @@ def table(cfg: GridTimeConfig) -> str:
              "Built by `python bench/grid_time.py` from the timings of `eval/leaderboard.py --run` kept in "
              "`leaderboard/timings/` (minutes; a stage a job did not run — its output existed — is `–`; "
              "`evaluate` = the job's wall time minus its stages: every method on the test episodes, both servos).", "",
-             "| job | methods | threads | CPUs | " + " | ".join(cols) + " | total |",
-             "|---|---|---|---|" + "---|" * len(cols) + "---|"]
+             "| job | methods | threads | CPUs | eval procs | " + " | ".join(cols) + " | total |",
+             "|---|---|---|---|---|" + "---|" * len(cols) + "---|"]
     for j in jobs:
         cells = [fmt(j["stages"].get(c)) for c in cols]
-        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | "
+        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | {j['eval_processes']} | "
                      + " | ".join(cells) + f" | {fmt(j['total'])} |")
     per, total = project(jobs, cfg.tasks, cfg.seeds)
     lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
               "Per task: the median of each stage over the kept jobs that ran it, summed per seed, times "
               f"{cfg.seeds}; the evaluations and passes as the median seconds per method evaluated, times the "
               f"{len(next(iter(per.values()))['methods']) if per else 0} methods the kept jobs evaluated "
-              f"({', '.join(next(iter(per.values()))['methods']) if per else ''}). Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
+              f"({', '.join(next(iter(per.values()))['methods']) if per else ''}), from the jobs that evaluated with {next(iter(per.values()))['eval_processes'] if per else 1} process(es). Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
               "share the cores and are not faster in total.", "",
               "| task | kept jobs | per seed (min) | grid (h) | largest stages |", "|---|---|---|---|---|"]
     for task in cfg.tasks:

@@ -150,6 +150,9 @@ class LeaderboardConfig:
     threads: int | None = None
     """--run --backend local: torch threads of every job and of the trainings it starts (default: the
     closed loop's own, 2 for training); 1 when other jobs share the machine, or they thrash"""
+    eval_workers: int = 0
+    """--run --backend local: processes that evaluate a job's (method, servo) pairs side by side
+    (eval/closed_loop.py --eval-workers; 0: the CPU cores); recorded in run_timings.json"""
     root: Path = ROOT
     """--run: folder that holds data/ and runs/ (with --backend ray, it and --results must be on
     storage every node mounts)"""
@@ -671,7 +674,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
                               episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
-                              progress=cfg.progress)
+                              eval_workers=cfg.eval_workers, progress=cfg.progress)
         jobs.append((task, seed, tag, cl))
     if not jobs:
         raise SystemExit("error: --run has no jobs (--no-main without ablations, or no tasks or seeds)")
@@ -700,6 +703,7 @@ def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardCo
     import os
 
     run = {"total_s": round(seconds, 1), "jobs": timings, "config": asdict(cfg), "cpu_count": os.cpu_count(),
+           "eval_processes": (cfg.eval_workers or os.cpu_count() or 1) if cfg.backend == "local" else cfg.job_cpus,
            "code_version": code_version(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
     runs = []
     if path.exists():

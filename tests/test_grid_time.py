@@ -12,10 +12,10 @@ def gt(load_bench):
     return load_bench("grid_time")
 
 
-def _timings(path: Path, jobs: dict) -> Path:
+def _timings(path: Path, jobs: dict, **run) -> Path:
     path.write_text(json.dumps({"total_s": 1.0, "jobs": jobs, "runs": [
         {"total_s": 1.0, "jobs": jobs, "cpu_count": 2, "code_version": "abc1234", "finished": "2026-12-17T08:00:00",
-         "config": {"threads": 2, "methods": ["plan2vec/greedy", "dijkstra"], "servos": ["learned"], "frames": 20000,
+         **run, "config": {"threads": 2, "methods": ["plan2vec/greedy", "dijkstra"], "servos": ["learned"], "frames": 20000,
                     "results": "/some/machine/path"}}]}))
     return path
 
@@ -56,6 +56,24 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
     (out / "v.json").unlink()
     text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "rope")))
     assert "| rope | 0 | not measured |" in text and "not measured: rope" in text
+
+
+def test_evaluations_are_projected_from_the_jobs_with_the_most_evaluation_processes(gt, tmp_path):
+    out = tmp_path / "timings"
+    _timings(tmp_path / "one.json", {"pointmass-open/seed0": {"train": 300.0, "total": 700.0},  # evaluate 400
+                                     "pointmass-open/seed0-escape-off": {"total": 200.0}})  # written before the field
+    gt.keep(tmp_path / "one.json", out, "one")
+    _timings(tmp_path / "two.json", {"pointmass-open/seed1": {"train": 500.0, "total": 700.0},  # evaluate 200
+                                     "pointmass-open/seed1-escape-off": {"total": 100.0}}, eval_processes=2)
+    gt.keep(tmp_path / "two.json", out, "two")
+    jobs = gt.load(out)
+    assert sorted((j["seed"], j["eval_processes"]) for j in jobs if j["tag"] == "default") == [(0, 1), (1, 2)]
+    per, _ = gt.project(jobs, ("pointmass-open",), seeds=1)
+    # train: the median of both (400); evaluations and the pass only from the 2-process jobs (2 methods each)
+    assert per["pointmass-open"]["stages"] == {"train": 400.0, "evaluate": 200.0, "pass:escape-off": 100.0}
+    assert per["pointmass-open"]["eval_processes"] == 2
+    text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open",)))
+    assert "| pointmass-open seed 1 default | 2 | 2 | 2 | 2 |" in text and "with 2 process(es)" in text
 
 
 def test_a_file_that_is_not_a_grid_timing_is_an_error_naming_it(gt, tmp_path):
