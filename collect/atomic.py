@@ -42,9 +42,12 @@ def write_json(path, obj: Any, indent: int | None = 2, default=None) -> Path:
 
 
 def torch_save(obj: Any, path) -> Path:
+    """torch.save through an open file: given a path, torch names the archive's records after the file
+    — here the temporary name with its process id — so the same tensors gave different bytes each time
+    (and content hashes of checkpoints, such as a result's graph and servo hashes, changed with them)."""
     import torch
-    with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        torch.save(obj, fh)
     return Path(path)
 
 

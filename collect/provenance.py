@@ -29,3 +29,34 @@ def code_version() -> str:
     return _VERSION
 
 
+
+
+_MACHINE: dict | None = None
+
+
+def machine_info() -> dict:
+    """What on this machine changes floating-point results at a fixed thread count: the CPU model and the
+    instruction set torch's kernels use (AVX2, AVX512, …), and the torch and numpy versions. Recorded
+    beside runs and result records (never hashed into an identity): the same seed and threads on
+    another CPU can train a graph that differs in its last bits, and from there in its edges."""
+    global _MACHINE
+    if _MACHINE is None:
+        import platform
+
+        import numpy as np
+        cpu = platform.processor() or platform.machine()
+        try:
+            for line in Path("/proc/cpuinfo").read_text().splitlines():
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+        except OSError:
+            pass
+        info = {"cpu": cpu, "numpy": np.__version__}
+        try:
+            import torch
+            info.update(torch=torch.__version__, torch_cpu_capability=torch.backends.cpu.get_cpu_capability())
+        except (ImportError, AttributeError):
+            pass
+        _MACHINE = info
+    return dict(_MACHINE)

@@ -37,6 +37,7 @@ from typing import Literal
 
 import numpy as np
 
+from collect.provenance import machine_info
 from eval.common import ROOT, atomic_write_json, code_version, read_jsonl, single_query_threads, write_jsonl
 from eval.inverse_model import InverseModelConfig
 from eval.methods import DEFAULT_METHODS, Method, MethodError, parse_method
@@ -775,6 +776,10 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
                 "threads": {"train": (rep.identity.get("torch_threads") if rep is not None else None)
                             or ((models.config or {}).get("torch_threads") if models is not None else None),
                             "eval": cfg.eval_threads},
+                # the CPU and kernels of training and of this evaluation (numerics depend on them; not hashed)
+                "machine": {"train": (rep.identity.get("machine") if rep is not None else None)
+                            or ((models.config or {}).get("machine") if models is not None else None),
+                            "eval": machine_info()},
                 "train_seconds": rep.identity.get("train_seconds") if rep is not None else None,
                 "data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
                 "variant": getattr(models, "variant", {}) if models is not None else {},

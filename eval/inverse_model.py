@@ -29,7 +29,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from plan2vec.nets import ConvEncoder, MLPEncoder, pick_device, to_input
+from plan2vec.nets import ConvEncoder, MLPEncoder, pick_device, seed_torch, to_input
 from collect import atomic
 
 FORMAT_VERSION = 1
@@ -250,7 +250,7 @@ def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = 
     out_path = Path(out_path)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
+    seed_torch(cfg.seed)
     import sim
     env = sim.make(ds.task)
     low, high = np.asarray(env.action_low), np.asarray(env.action_high)

@@ -90,7 +90,7 @@ def _data_fingerprint(ds) -> str:
 def ensure_trained(name: str, ds, run_dir: Path, config, seed: int, prepare: bool = True) -> tuple[Path, float | None]:
     """The folder of representation `name` for this run, trained first when missing (and `prepare`).
     Returns (folder, training seconds or None when it was already there)."""
-    from collect.provenance import code_version
+    from collect.provenance import code_version, machine_info
     from plan2vec.representation import TrainingView
 
     spec = spec_for(name)
@@ -121,7 +121,7 @@ def ensure_trained(name: str, ds, run_dir: Path, config, seed: int, prepare: boo
     info = {"name": spec.name, "source": spec.source, "config": config_dict(config),
             "config_hash": config_hash(spec, config), "seed": int(seed), "data": str(ds.root),
             "data_fingerprint": _data_fingerprint(ds), "code_version": code_version(), "train_seconds": seconds,
-            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(), "machine": machine_info(),
             "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     (tmp / INFO_FILE).write_text(json.dumps(info, indent=2) + "\n")
     if folder.exists():
@@ -171,7 +171,8 @@ def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
             "config_diff": {}, "files_hash": h.hexdigest()[:16], "folder": str(run_dir),
             "seed": cfg.get("seed"), "code_version": (models.config or {}).get("code_version"),
             "train_seconds": round(float(train_s), 1) if secs else None,
-            "torch_threads": (summary.get("machine") or {}).get("torch_threads")}
+            "torch_threads": (summary.get("machine") or {}).get("torch_threads"),
+            "machine": (models.config or {}).get("machine")}
 
 
 def load_representation(name: str, models, ds, device: str = "auto", config=None):
@@ -196,7 +197,8 @@ def load_representation(name: str, models, ds, device: str = "auto", config=None
         identity = {"name": spec.name, "source": spec.source, "config_hash": info["config_hash"],
                     "config_diff": config_diff(spec, config), "files_hash": files_hash(folder),
                     "folder": str(folder), "seed": info.get("seed"), "code_version": info.get("code_version"),
-                    "train_seconds": info.get("train_seconds"), "torch_threads": info.get("torch_threads")}
+                    "train_seconds": info.get("train_seconds"), "torch_threads": info.get("torch_threads"),
+                    "machine": info.get("machine")}
     try:
         inner = spec.load(folder, device)
     except (RepresentationError, FileNotFoundError):

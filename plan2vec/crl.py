@@ -31,7 +31,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from collect import atomic
-from plan2vec.nets import pick_device, to_input
+from plan2vec.nets import pick_device, seed_torch, to_input
 from plan2vec.representation import Representation
 from plan2vec.temporal_sampling import GoalSampler, ImageEncoderNet, encode_numpy, temporal_auc
 
@@ -150,7 +150,7 @@ def train_crl(view, cfg: CRLConfig, out, seed: int = 0) -> CRLNet:
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    torch.manual_seed(seed)
+    seed_torch(seed)
     np.random.seed(seed)
     device = pick_device(cfg.device)
     obs_shape = tuple(view.images.shape[1:])

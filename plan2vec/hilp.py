@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from collect import atomic
-from plan2vec.nets import pick_device, to_input
+from plan2vec.nets import pick_device, seed_torch, to_input
 from plan2vec.representation import Representation
 from plan2vec.temporal_sampling import GoalSampler, ImageEncoderNet, encode_numpy, temporal_auc
 
@@ -174,7 +174,7 @@ def train_hilp(view, cfg: HILPConfig, out, seed: int = 0) -> HILPNet:
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    torch.manual_seed(seed)
+    seed_torch(seed)
     np.random.seed(seed)
     device = pick_device(cfg.device)
     net = HILPNet(tuple(view.images.shape[1:]), cfg).to(device)

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from plan2vec.nets import make_encoder, pick_device, to_input
+from plan2vec.nets import make_encoder, pick_device, seed_torch, to_input
 from collect import atomic
 
 SAME, NEIGHBOUR, FAR = 0.0, 1.0, 2.0
@@ -264,7 +264,7 @@ class LocalMetric(nn.Module):
 # training and validation
 def _seed_all(seed: int) -> None:
     np.random.seed(seed)
-    torch.manual_seed(seed)
+    seed_torch(seed)
 
 
 def train_local_metric(ds, cfg: LocalMetricConfig, out_dir, progress: bool = True) -> LocalMetric:

@@ -10,6 +10,18 @@ import torch
 from torch import nn
 
 
+def seed_torch(seed: int) -> None:
+    """Seed torch for a training run and switch on its deterministic algorithms: with more than one CPU
+    thread some backward passes (gathers with repeated indices: their gradients are accumulated in
+    parallel) otherwise add in a varying order, so the same seed and thread count gave weights that
+    differed after a few dozen steps (measured on the local metric at 2 threads; 1 thread was exact).
+    The results still depend on the thread count and the CPU's instruction set (recorded)."""
+    import os
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # what CUDA's deterministic matmuls need
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.manual_seed(seed)
+
+
 def pick_device(pref: str = "auto") -> torch.device:
     """'auto' → CUDA when present, else CPU; 'cpu' or 'cuda' force one (error if CUDA is absent)."""
     if pref == "auto":

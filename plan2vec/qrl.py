@@ -33,7 +33,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from collect import atomic
-from plan2vec.nets import pick_device, to_input
+from plan2vec.nets import pick_device, seed_torch, to_input
 from plan2vec.representation import Representation
 from plan2vec.temporal_sampling import EpisodeIndex, GoalSampler, ImageEncoderNet, encode_numpy, temporal_auc
 
@@ -179,7 +179,7 @@ def train_qrl(view, cfg: QRLConfig, out, seed: int = 0) -> QRLNet:
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    torch.manual_seed(seed)
+    seed_torch(seed)
     np.random.seed(seed)
     device = pick_device(cfg.device)
     net = QRLNet(tuple(view.images.shape[1:]), cfg).to(device)

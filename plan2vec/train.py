@@ -45,7 +45,7 @@ from torch.nn import functional as F
 from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
 from plan2vec.graph import GraphConfig
 from plan2vec.local_metric import LocalMetricConfig
-from plan2vec.nets import pick_device
+from plan2vec.nets import pick_device, seed_torch
 from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
                                     edge_costs, graph_planning_success, play, sample_pairs, transitions_from_games)
 
@@ -215,7 +215,7 @@ class ValueIteration:
         self.tables, self.variant = tables, variant
         self.game, self.vi = game, vi
         self.device = device if isinstance(device, torch.device) else pick_device(device)
-        torch.manual_seed(seed)
+        seed_torch(seed)
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 4242]))
         self.train_nodes = np.arange(tables.n) if train_nodes is None else np.asarray(train_nodes)
         if len(node_obs) != tables.n:
@@ -472,7 +472,7 @@ def train(cfg: TrainConfig) -> dict:
     from tqdm import tqdm
 
     from collect.dataset import open_dataset
-    from collect.provenance import code_version
+    from collect.provenance import code_version, machine_info
     from plan2vec.evaluate import EVAL_SEED, heldout_pairs, validation_nodes
 
     t_start = time.time()
@@ -498,7 +498,8 @@ def train(cfg: TrainConfig) -> dict:
                                       "seeds": {"train": cfg.seed, "local_metric": getattr(cfg.local_metric, "seed", None),
                                                 "eval": EVAL_SEED},
                                       "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
-                                      "code_version": code_version(), "torch_threads": torch.get_num_threads()})
+                                      "code_version": code_version(), "torch_threads": torch.get_num_threads(),
+                                      "machine": machine_info()})
     lm, t_lm = _stage_local_metric(cfg, ds, log)
     graph, t_graph = _stage_graph(cfg, ds, lm, log)
     frames = np.asarray(graph.frames)
@@ -593,7 +594,7 @@ def train(cfg: TrainConfig) -> dict:
         "graph_report": _graph_report(graph, ds),
         "seconds": {"local_metric": round(t_lm, 1), "graph": round(t_graph, 1),
                     "value_iteration": round(vi.wall, 1), "final_embed": round(time.time() - t_final, 1)},
-        "machine": {"cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+        "machine": {**machine_info(), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "device": str(vi.device), "load_average_start": load_start, "load_average_end": _load_average(),
                     "platform": platform.platform()},
     }

@@ -39,7 +39,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from plan2vec.nets import make_encoder, pick_device, to_input
+from plan2vec.nets import make_encoder, pick_device, seed_torch, to_input
 from collect import atomic
 
 FORMAT_VERSION = 2  # 2: the `background` buffer and the foreground-weighted likelihood
@@ -355,7 +355,7 @@ def train_vae(data, cfg: VAEConfig, out_dir, progress: bool | None = None) -> VA
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
+    seed_torch(cfg.seed)
     device = pick_device(cfg.device)
     obs, src = _source(data, cfg.obs)
     train_frames, val_frames = src.frames("train"), src.frames("val")

@@ -465,6 +465,9 @@ def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
         assert all(r["data_frames"] == 1500 and r["code"]["eval"] for r in recs)
         assert recs[0]["graph"] == ("ground-truth" if m == "oracle" else "local-metric")
         assert recs[0]["seeds"]["data"] == 0 and recs[0]["seeds"]["local_metric"] == 0
+        assert recs[0]["machine"]["eval"]["cpu"] and recs[0]["machine"]["eval"]["numpy"]  # numerics depend on them
+        if m != "oracle":
+            assert recs[0]["machine"]["train"]["cpu"] == recs[0]["machine"]["eval"]["cpu"]
     assert ("oracle", "oracle") in by_method
     assert by_method[("vae/greedy", "learned")][0]["train_seconds"] > 0
     assert list((task / "gifs").glob("plan2vec-greedy--learned--*--ep0.gif"))
