@@ -147,7 +147,7 @@ class ClosedLoopConfig:
     eval_workers: int = 0
     """processes that evaluate the (method, servo) jobs side by side, each taking the next job not yet
     taken (the result files are the same as with one; 0: the available CPU cores, but one for a short
-    evaluation — fewer than 100 episodes in all — or a data set over 200k frames, where each process's
+    evaluation — fewer than 400 episodes in all — or a data set over 200k frames, where each process's
     memory counts)"""
     progress: bool = True
     """progress bars"""
@@ -646,7 +646,8 @@ def variant_label(models, representation, escape: bool = True, cleanup: bool = F
     return "-".join(parts) or "default"
 
 
-PARALLEL_MIN_EPISODES = 100  # auto --eval-workers: below this many episodes in all, one process (spawning costs seconds)
+PARALLEL_MIN_EPISODES = 400  # auto --eval-workers: below this many episodes in all, one process (each process
+# loads the run itself, ~8 s of CPU measured, against ~0.25 s an episode)
 PARALLEL_MAX_FRAMES = 200_000  # auto --eval-workers: above this many frames, one process (each holds its own models)
 
 

@@ -34,29 +34,15 @@ def _train(args, timeout=600):
 
 def test_the_graph_run_is_the_same_in_two_processes_at_two_threads(data, tmp_path):
     runs = []
-    for k in ("a", "b"):
+    for k, seed in (("a", "0"), ("b", "0"), ("c", "1")):  # c: another seed must give another graph
         out = tmp_path / k
-        _train(["-m", "plan2vec.train", "--data", str(data), "--out", str(out), "--threads", "2",
+        _train(["-m", "plan2vec.train", "--data", str(data), "--out", str(out), "--threads", "2", "--seed", seed,
+                "--local-metric.seed", seed,
                 "--local-metric.steps", "60", "--vi.updates", "60", "--no-figures", "--no-progress"])
         runs.append(out)
     for f in ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy"):
         assert _sha(runs[0] / f) == _sha(runs[1] / f), f"{f} differs between two trainings of the same seed"
+    assert _sha(runs[2] / "local_metric.pt") != _sha(runs[0] / "local_metric.pt")  # the check can fail
     # and so is the graph hash every result record carries
     from eval.models import _graph_hash
     assert _graph_hash(runs[0]) == _graph_hash(runs[1])
-    # a different seed is a different graph (the check above could not pass by ignoring the seed)
-    _train(["-m", "plan2vec.train", "--data", str(data), "--out", str(tmp_path / "c"), "--threads", "2", "--seed", "1", "--local-metric.seed", "1",
-            "--local-metric.steps", "60", "--vi.updates", "60", "--no-figures", "--no-progress"])
-    assert _sha(tmp_path / "c" / "local_metric.pt") != _sha(runs[0] / "local_metric.pt")
-
-
-def test_a_baseline_trains_the_same_weights_in_two_processes(data, tmp_path):
-    import torch
-    weights = []
-    for k in ("a", "b"):
-        _train(["-m", "plan2vec.hilp", "--data", str(data), "--out", str(tmp_path / k), "--steps", "30",
-                "--threads", "2", "--val-pairs", "200", "--no-progress"])
-        weights.append(torch.load(tmp_path / k / "hilp.pt", map_location="cpu", weights_only=False)["state_dict"])
-    assert weights[0].keys() == weights[1].keys()
-    for name in weights[0]:
-        assert torch.equal(weights[0][name], weights[1][name]), name

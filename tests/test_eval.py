@@ -337,6 +337,7 @@ def test_eval_workers_auto_is_one_for_short_or_large_evaluations():
     from eval.closed_loop import eval_workers
     cfg = ClosedLoopConfig()
     assert eval_workers(cfg, n_jobs=3, n_episodes=10, frames=20000) == 1  # 30 episodes: not worth a spawn
+    assert eval_workers(cfg, n_jobs=3, n_episodes=100, frames=20000) == 1  # 300: the loading would eat the gain
     assert eval_workers(cfg, n_jobs=1, n_episodes=100, frames=20000) == 1  # one job
     assert eval_workers(cfg, n_jobs=20, n_episodes=100, frames=20000) == min(os.cpu_count() or 1, 20)
     assert eval_workers(cfg, n_jobs=20, n_episodes=100, frames=1_000_000) == 1  # each process holds the models
