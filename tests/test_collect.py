@@ -1,5 +1,6 @@
 """Collection: determinism across workers, resume after a kill, corrupt files named, CLI errors."""
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -71,12 +72,14 @@ def test_killed_then_resumed_equals_uninterrupted(reference, tmp_path):
         out = tmp_path / f"killed{attempt}"
         cmd = [sys.executable, str(SCRIPT), "--task", "pointmass-cmaze", "--n", "1200", "--seed", "3",
                "--shard-frames", "200", "--out", str(out)]
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # its own process group: the kill takes the collector's worker processes too (killed alone, the parent
+        # left them asleep after the test, and one could still be writing while the resume ran)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         deadline = time.time() + 120
         while not (out / "shards" / "shard_00001").exists():  # kill once some, not all, shards are written
             assert time.time() < deadline and proc.poll() is None, "collector ended before it could be killed"
             time.sleep(0.02)
-        proc.send_signal(signal.SIGKILL)
+        os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
         written = sorted(p.name for p in (out / "shards").iterdir() if not p.name.startswith("."))
         if len(written) < 6:

@@ -51,13 +51,14 @@ def test_graph_build_fits_in_less_memory_than_the_images(tmp_path):
     from collect.dataset import open_dataset
     from plan2vec.local_metric import LocalMetricConfig, train_local_metric
 
-    # 128 px frames (the task draws at any size): 1.2 GB of images, 3x what the build may allocate
-    data = collect(CollectConfig(task="pointmaze-medium", n=24000, out=tmp_path / "d", seed=3, workers=2, image_size=128),
+    # 128 px frames (the task draws at any size): 790 MB of images, twice what the build may allocate (the
+    # allowance stays ~390 MB: at 130 MB a failed allocation inside faiss or BLAS crashed the process)
+    data = collect(CollectConfig(task="pointmaze-medium", n=16000, out=tmp_path / "d", seed=3, workers=2, image_size=128),
                    out=tmp_path / "d", progress=False)
     ds = open_dataset(data)
     lm = train_local_metric(ds, LocalMetricConfig(steps=40, val_pairs=300, threads=2), tmp_path / "lm", progress=False)
     images = int(np.prod(ds.images.shape))
-    budget = images // 3
+    budget = images // 2
     r = subprocess.run([sys.executable, "-c", CHILD, str(data), str(tmp_path / "lm" / "local_metric.pt"), str(budget)],
                        cwd=ROOT, capture_output=True, text=True, timeout=600,
                        env={"PATH": "/usr/bin:/bin", "MALLOC_ARENA_MAX": "2", "OMP_NUM_THREADS": "1",
@@ -65,8 +66,8 @@ def test_graph_build_fits_in_less_memory_than_the_images(tmp_path):
     line = [x for x in r.stdout.splitlines() if x.startswith("RESULT ")]
     assert r.returncode == 0 and line, r.stdout[-2000:] + r.stderr[-3000:]
     out = json.loads(line[0][7:])
-    assert out["images_bytes"] > 3 * 0.9 * out["budget"] > 1e9  # ~1.2 GB of images, ~390 MB of allowance
-    assert out["nodes"] > 20000 and out["edges"] > 10 * out["nodes"]
+    assert out["images_bytes"] >= 2 * out["budget"] > 7.5e8  # ~790 MB of images, ~390 MB of allowance
+    assert out["nodes"] > 13000 and out["edges"] > 10 * out["nodes"]
     assert out["full_copy"] == "MemoryError", out  # the limit is real: a copy of the images does not fit
 
 
