@@ -515,8 +515,10 @@ def agent_key(cfg: ClosedLoopConfig) -> str:
 
 
 def file_sha(path: Path) -> str:
-    """Short content hash of a file (names the inverse model a learned-servo result was made with)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+    """Short content hash of a file (names the inverse model a learned-servo result was made with): its
+    `content_digest`, without the training's wall time and data path it also records."""
+    from plan2vec.representation import content_digest
+    return content_digest(Path(path))[:12]
 
 
 def identity(cfg: ClosedLoopConfig, method: Method, servo: str, env, es, models, representation,

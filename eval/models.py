@@ -201,9 +201,12 @@ def load_run(run_dir, ds, device: str = "auto", reps=(), rep_configs: dict | Non
 
 
 def _graph_hash(run_dir: Path) -> str:
+    """Hash of the local metric and the graph as learned (their `content_digest`s: both files also record
+    the data set's path, which does not enter)."""
+    from plan2vec.representation import content_digest
     h = hashlib.sha256()
     for f in ("local_metric.pt", "graph.npz"):
-        h.update(hashlib.sha256((Path(run_dir) / f).read_bytes()).digest())
+        h.update(bytes.fromhex(content_digest(Path(run_dir) / f)))
     return h.hexdigest()[:16]
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from plan2vec.representation import (INFO_FILE, CheckedRepresentation, RepresentationError, config_dict, config_hash,
-                                     files_hash, parse_config, resolve)
+                                     content_digest, files_hash, parse_config, resolve)
 
 # outside methods given by reference (file.py:Name) in this process: name -> reference
 _OUTSIDE: dict[str, str] = {}
@@ -156,7 +156,7 @@ def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
     for f in _GRAPH_RUN_FILES[name]:
         p = Path(run_dir) / f
         if p.exists():
-            h.update(f.encode() + b"\0" + hashlib.sha256(p.read_bytes()).digest())
+            h.update(f.encode() + b"\0" + bytes.fromhex(content_digest(p)))
     summary = {}
     if (Path(run_dir) / "summary.json").exists():
         try:

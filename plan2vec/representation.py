@@ -271,18 +271,87 @@ def config_hash(spec: RepresentationSpec, config) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
+# Fields of a trained file that say where and how long, not what was learned: left out of its content digest
+# (a key of TIMING_KEYS whatever its value; a key of PATH_KEYS when its value is a string, i.e. a path)
+TIMING_KEYS = ("train_seconds", "seconds", "timings")
+PATH_KEYS = ("data", "folder", "out", "root")
+
+
+def _volatile(key, value) -> bool:
+    return key in TIMING_KEYS or (key in PATH_KEYS and isinstance(value, str))
+
+
+def _digest_into(h, obj) -> None:
+    """Feed a canonical form of `obj` (nested dicts, lists, tensors, arrays, scalars) to the hash `h`."""
+    import numpy as np
+    if isinstance(obj, dict):
+        h.update(b"{")
+        for k in sorted(obj, key=str):
+            if not _volatile(k, obj[k]):
+                h.update(str(k).encode() + b"\0")
+                _digest_into(h, obj[k])
+        h.update(b"}")
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"[")
+        for v in obj:
+            _digest_into(h, v)
+        h.update(b"]")
+    elif isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "US" and obj.size == 1:  # a JSON string stored in an .npz (e.g. graph params)
+            try:
+                _digest_into(h, json.loads(str(obj.reshape(()))))
+                return
+            except ValueError:
+                pass
+        a = np.ascontiguousarray(obj)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes() if a.dtype.kind != "O" else repr(a.tolist()).encode())
+    elif type(obj).__module__.startswith("torch") and hasattr(obj, "detach"):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"{t.dtype}{tuple(t.shape)}".encode())
+        h.update(t.flatten().view(__import__("torch").uint8).numpy().tobytes())
+    else:
+        h.update(json.dumps(obj, default=str).encode())
+
+
+def content_digest(path: Path) -> str:
+    """sha256 of what a trained file holds, not of its bytes: a .pt, .json or .npz file is read and hashed
+    in a canonical form without its timing and path fields (TIMING_KEYS, PATH_KEYS), so the same training
+    of the same data gives the same digest wherever the data lies and however long it took. Other files
+    (and files that do not load) are hashed byte for byte."""
+    path = Path(path)
+    h = hashlib.sha256()
+    try:
+        if path.suffix == ".pt":
+            import torch
+            _digest_into(h, torch.load(path, map_location="cpu", weights_only=False))
+        elif path.suffix == ".json":
+            _digest_into(h, json.loads(path.read_text()))
+        elif path.suffix == ".npz":
+            import numpy as np
+            with np.load(path, allow_pickle=False) as z:
+                _digest_into(h, {k: z[k] for k in z.files})
+        else:
+            raise ValueError("raw")
+        return h.hexdigest()
+    except Exception:  # noqa: BLE001 - not loadable as its kind says: its bytes
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        return h.hexdigest()
+
+
 def files_hash(folder: Path, skip: tuple[str, ...] = (INFO_FILE,)) -> str:
-    """Content hash of every file under `folder` (names and bytes), skipping `skip` and eval_cache/."""
+    """Content hash of every file under `folder` (names and `content_digest`s), skipping `skip`, eval_cache/
+    and figures/."""
     h = hashlib.sha256()
     folder = Path(folder)
     for p in sorted(folder.rglob("*")):
         rel = p.relative_to(folder).as_posix()
         if not p.is_file() or rel in skip or rel.startswith(("eval_cache/", "reps/", "figures/", "tensorboard/")):
             continue
-        h.update(rel.encode() + b"\0")
-        with open(p, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
+        h.update(rel.encode() + b"\0" + content_digest(p).encode())
     return h.hexdigest()[:16]
 
 

@@ -10,7 +10,7 @@ import torch
 from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
 from eval.probe import ProbeError, goal_rank_correlation, linear_r2, position_probe
-from plan2vec.representation import CheckedRepresentation, TrainingView, resolve
+from plan2vec.representation import CheckedRepresentation, TrainingView, files_hash, resolve
 from plan2vec.temporal_sampling import EpisodeIndex, GoalSampler, temporal_pairs
 
 TINY = {  # a few seconds each on one busy core
@@ -174,6 +174,8 @@ def test_same_seed_same_numbers(view, tmp_path):
             spec.train(view, tmp_path / f"{name}{k}", cfg, 5)
             zs.append(spec.load(tmp_path / f"{name}{k}", "cpu").encode(view.images[np.arange(8)]))
         np.testing.assert_array_equal(zs[0], zs[1], err_msg=name)
+        # and the files hash a result record carries (the reports also hold the wall time: left out)
+        assert files_hash(tmp_path / f"{name}0") == files_hash(tmp_path / f"{name}1"), name
 
 
 def test_probe_scores_position_not_noise(tiny_ds):
