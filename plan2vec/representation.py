@@ -28,7 +28,9 @@ import hashlib
 import importlib
 import importlib.util
 import json
+import pickle
 import sys
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -283,7 +285,6 @@ def _volatile(key, value) -> bool:
 
 def _digest_into(h, obj) -> None:
     """Feed a canonical form of `obj` (nested dicts, lists, tensors, arrays, scalars) to the hash `h`."""
-    import numpy as np
     if isinstance(obj, dict):
         h.update(b"{")
         for k in sorted(obj, key=str):
@@ -309,37 +310,60 @@ def _digest_into(h, obj) -> None:
     elif type(obj).__module__.startswith("torch") and hasattr(obj, "detach"):
         t = obj.detach().cpu().contiguous()
         h.update(f"{t.dtype}{tuple(t.shape)}".encode())
-        h.update(t.flatten().view(__import__("torch").uint8).numpy().tobytes())
+        import torch
+        h.update(t.flatten().view(torch.uint8).numpy().tobytes())
     else:
         h.update(json.dumps(obj, default=str).encode())
+
+
+# errors of a file that does not load as its suffix says (truncated, corrupt, another format): hashed raw
+_LOAD_ERRORS = (ValueError, RuntimeError, EOFError, OSError, KeyError, zipfile.BadZipFile, pickle.UnpicklingError)
+_DIGESTS: dict[tuple, str] = {}  # (path, inode, size, mtime_ns) -> digest: a run's files are read once per process
+
+
+def _raw_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _loaded_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    if path.suffix == ".pt":
+        import torch
+        _digest_into(h, torch.load(path, map_location="cpu", weights_only=False))
+    elif path.suffix == ".json":
+        _digest_into(h, json.loads(path.read_text()))
+    else:  # .npz
+        import numpy as np
+        with np.load(path, allow_pickle=False) as z:
+            _digest_into(h, {k: z[k] for k in z.files})
+    return h.hexdigest()
 
 
 def content_digest(path: Path) -> str:
     """sha256 of what a trained file holds, not of its bytes: a .pt, .json or .npz file is read and hashed
     in a canonical form without its timing and path fields (TIMING_KEYS, PATH_KEYS), so the same training
     of the same data gives the same digest wherever the data lies and however long it took. Other files
-    (and files that do not load) are hashed byte for byte."""
+    (and files that do not load) are hashed byte for byte. Cached per process while the file is unchanged
+    (same inode, size and modification time)."""
     path = Path(path)
-    h = hashlib.sha256()
-    try:
-        if path.suffix == ".pt":
-            import torch
-            _digest_into(h, torch.load(path, map_location="cpu", weights_only=False))
-        elif path.suffix == ".json":
-            _digest_into(h, json.loads(path.read_text()))
-        elif path.suffix == ".npz":
-            import numpy as np
-            with np.load(path, allow_pickle=False) as z:
-                _digest_into(h, {k: z[k] for k in z.files})
-        else:
-            raise ValueError("raw")
-        return h.hexdigest()
-    except Exception:  # noqa: BLE001 - not loadable as its kind says: its bytes
-        h = hashlib.sha256()
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        return h.hexdigest()
+    st = path.stat()
+    key = (str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
+    digest = None
+    if path.suffix in (".pt", ".json", ".npz"):
+        try:
+            digest = _loaded_digest(path)
+        except _LOAD_ERRORS:
+            digest = None  # not loadable as its kind says: its bytes
+    if digest is None:
+        digest = _raw_digest(path)
+    _DIGESTS[key] = digest
+    return digest
 
 
 def files_hash(folder: Path, skip: tuple[str, ...] = (INFO_FILE,)) -> str:

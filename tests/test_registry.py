@@ -243,3 +243,27 @@ def test_graph_run_config_hash_leaves_out_seeds_and_run_settings():
     c = {**b, "graph": {"threads": 1, "k": 32}}
     assert graph_run_semantic_config(c) != graph_run_semantic_config(b)
     assert graph_run_semantic_config(a)["local_metric"] == {"steps": 1500}
+
+
+def test_content_digest_reads_contents_falls_back_to_bytes_and_sees_a_replaced_file(tmp_path):
+    import os
+
+    import torch
+
+    from plan2vec.representation import content_digest
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    torch.save({"w": torch.arange(6.0), "train_seconds": 1.5, "data": "/here"}, a)
+    torch.save({"w": torch.arange(6.0), "train_seconds": 9.0, "data": "/elsewhere"}, b)
+    assert content_digest(a) == content_digest(b)  # timing and path fields do not enter
+    assert a.read_bytes() != b.read_bytes()
+    # a truncated file does not load: hashed byte for byte, no exception
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(a.read_bytes()[:40])
+    import hashlib
+    assert content_digest(cut) == hashlib.sha256(cut.read_bytes()).hexdigest()
+    # the per-process cache does not hide a file replaced by another training (atomic rename: new inode)
+    before = content_digest(a)
+    tmp = tmp_path / "a.tmp.pt"
+    torch.save({"w": torch.arange(6.0) + 1, "train_seconds": 1.5}, tmp)
+    os.replace(tmp, a)
+    assert content_digest(a) != before
