@@ -62,8 +62,8 @@ class KnobsConfig:
     rep_sweep: tuple[str, ...] = ()
     """representation configs to try as NAME/greedy, each 'NAME=ARGS' as the closed loop's --rep-args
     (e.g. 'vae=--latent-dim 4' 'vae=--beta 0.5'); missing ones are trained into the seed's run"""
-    frames: int = 20000
-    """data-set size of the runs"""
+    frames: int | None = None
+    """data-set size of the runs (default: the task's `grid_frames`, as the grid's)"""
     root: Path = ROOT
     """folder holding the grid's data/ and runs/"""
     run_template: str = "runs/{task}/main-n{frames}-s{seed}"
@@ -117,7 +117,8 @@ def evaluate_all(cfg: KnobsConfig) -> Path:
     results = Path(cfg.results or Path(cfg.root) / "results-dev")
     todo = jobs(cfg)
     for seed in cfg.seeds:
-        fields = {"task": cfg.task, "frames": cfg.frames, "seed": seed}
+        import sim
+        fields = {"task": cfg.task, "frames": cfg.frames or sim.traits(cfg.task).grid_frames, "seed": seed}
         run = Path(cfg.root) / cfg.run_template.format(**fields)
         data = Path(cfg.root) / cfg.data_template.format(**fields)
         inv = run / "inverse_model.pt"

@@ -59,8 +59,8 @@ class ClosedLoopConfig:
     holds no data set is an error unless --collect-missing"""
     collect_missing: bool = False
     """collect into --data when it holds no complete data set (the default data folder always is)"""
-    frames: int = 20000
-    """frames of the default data set"""
+    frames: int | None = None
+    """frames of the default data set (default: the task's `grid_frames`: 20000, the rope 5000)"""
     data_seed: int | None = None
     """collection seed of the default data set (default: --seed, so each training seed has its own data)"""
     run: Path | None = None
@@ -159,12 +159,22 @@ def data_seed(cfg: ClosedLoopConfig) -> int:
     return cfg.seed if cfg.data_seed is None else cfg.data_seed
 
 
+def frames_of(cfg) -> int:
+    """--frames, or the task's default data-set size (`sim.traits(task).grid_frames`)."""
+    if cfg.frames is not None:
+        if cfg.frames <= 0:
+            raise ValueError(f"--frames {cfg.frames}: expected a positive number of frames")
+        return int(cfg.frames)
+    import sim
+    return sim.traits(cfg.task).grid_frames
+
+
 def default_data(cfg: ClosedLoopConfig) -> Path:
-    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{cfg.task}-n{cfg.frames}-s{data_seed(cfg)}"
+    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{cfg.task}-n{frames_of(cfg)}-s{data_seed(cfg)}"
 
 
 def default_run(cfg: ClosedLoopConfig) -> Path:
-    return Path(cfg.run) if cfg.run else ROOT / "runs" / cfg.task / f"main-n{cfg.frames}-s{cfg.seed}"
+    return Path(cfg.run) if cfg.run else ROOT / "runs" / cfg.task / f"main-n{frames_of(cfg)}-s{cfg.seed}"
 
 
 def outside_names(cfg: ClosedLoopConfig) -> list[str]:
@@ -296,8 +306,8 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
             raise SystemExit(f"error: {data}: no complete data set (collect one, or drop --no-prepare)")
         from collect.core import CollectConfig, collect
         t = time.time()
-        print(f"[main job] collecting {cfg.frames} frames of {cfg.task} into {data} (seed {data_seed(cfg)})", flush=True)
-        collect(CollectConfig(task=cfg.task, n=cfg.frames, out=data, seed=data_seed(cfg), workers=min(2, os.cpu_count() or 1)),
+        print(f"[main job] collecting {frames_of(cfg)} frames of {cfg.task} into {data} (seed {data_seed(cfg)})", flush=True)
+        collect(CollectConfig(task=cfg.task, n=frames_of(cfg), out=data, seed=data_seed(cfg), workers=min(2, os.cpu_count() or 1)),
                 out=data, progress=cfg.progress)
         seconds["collect"] = round(time.time() - t, 1)
     run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None

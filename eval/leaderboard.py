@@ -99,16 +99,17 @@ class LeaderboardConfig:
     """seed of the bootstrap"""
     run: bool = False
     """run the grid first: for every task and seed, collect/train/evaluate whatever is missing"""
-    tasks: tuple[str, ...] = ("pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms")
-    """--run: tasks"""
+    tasks: tuple[str, ...] = ("pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms", "rope")
+    """--run: tasks (a method that needs what a task lacks, e.g. gt-greedy on the rope, is skipped there)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """--run: training seeds (≥ 3 for the leaderboard)"""
     methods: tuple[str, ...] = DEFAULT_METHODS
     """--run: methods (representation/planner or a reference planner)"""
     servos: tuple[str, ...] = ("learned", "oracle")
     """--run: servos"""
-    frames: int = 20000
-    """--run: frames per data set (one data set per task and seed: collection seed = training seed)"""
+    frames: int | None = None
+    """--run: frames per data set (one data set per task and seed: collection seed = training seed;
+    default: each task's `grid_frames`, 20000 for the point mass and 5000 for the rope)"""
     episodes: int | None = None
     """--run: first n evaluation episodes only (default all)"""
     main: bool = True
@@ -606,8 +607,8 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
         for (task, data), cl in {(j[0], str(j[3].data)): j[3] for j in jobs}.items():
             meta = Path(cl.data) / "meta.json"
             if not meta.exists() or not json.loads(meta.read_text()).get("complete"):
-                print(f"[leaderboard] collecting {cfg.frames} frames of {task} into {cl.data} on Ray", flush=True)
-                collect(CollectConfig(task=task, n=cfg.frames, out=cl.data, seed=data_seed(cl), backend="ray"),
+                print(f"[leaderboard] collecting {cl.frames} frames of {task} into {cl.data} on Ray", flush=True)
+                collect(CollectConfig(task=task, n=cl.frames, out=cl.data, seed=data_seed(cl), backend="ray"),
                         out=cl.data, progress=cfg.progress)
             E.load_or_create(task, progress=cfg.progress)
         # phases 2 and 3: every job a task; an ablation job starts once the job it waits for is done
@@ -641,6 +642,13 @@ def run_results(cfg: LeaderboardConfig) -> Path:
     return Path(cfg.run_results) if Path(cfg.results).resolve() == RECORDS.resolve() else Path(cfg.results)
 
 
+def applies(method: str, task: str) -> bool:
+    """Whether the grid runs `method` on `task`: gt-greedy reads the agent's position, which only a task
+    with `position_dims` has (not the rope)."""
+    import sim
+    return not (method == "gt-greedy" and not sim.traits(task).position_dims)
+
+
 def run_grid(cfg: LeaderboardConfig) -> dict:
     """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
     --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
@@ -665,15 +673,25 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
             for tag, args in ABLATIONS.items():
                 for seed in cfg.seeds:
                     specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args, {}))
+    import sim
+    skipped = set()
     for task, seed, tag, methods, servos, args, overrides in specs:
+        frames = cfg.frames if cfg.frames is not None else sim.traits(task).grid_frames
+        keep = tuple(m for m in methods if applies(m, task))
+        for m in sorted(set(methods) - set(keep)):
+            if (task, m) not in skipped:
+                skipped.add((task, m))
+                print(f"[leaderboard] {task}: {m} needs the agent's position, which this task has not; skipped")
+        if not keep:
+            continue
         own_run = tag and tag not in (ESCAPE_OFF, CLEANUP)  # an ablation trains its own run
-        runs = root / "runs" / task / (f"main-n{cfg.frames}-s{seed}" + (f"-{tag}" if own_run else ""))
-        cl = ClosedLoopConfig(task=task, frames=cfg.frames, seed=seed, run=runs, methods=tuple(methods),
-                              data=root / "data" / f"{task}-n{cfg.frames}-s{seed}", collect_missing=True,
+        runs = root / "runs" / task / (f"main-n{frames}-s{seed}" + (f"-{tag}" if own_run else ""))
+        cl = ClosedLoopConfig(task=task, frames=frames, seed=seed, run=runs, methods=keep,
+                              data=root / "data" / f"{task}-n{frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
                               episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
-                              inverse_model=root / "runs" / task / f"main-n{cfg.frames}-s{seed}" / "inverse_model.pt",
+                              inverse_model=root / "runs" / task / f"main-n{frames}-s{seed}" / "inverse_model.pt",
                               eval_workers=cfg.eval_workers, progress=cfg.progress)
         jobs.append((task, seed, tag, cl))
     if not jobs:

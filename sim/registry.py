@@ -39,13 +39,15 @@ class TaskTraits:
     """state[:position_dims] is the agent's position (navigation); 0 where there is no single position"""
     mirror_symmetric: bool = False
     """the state is a keypoint chain without head or tail (its reverse is the same state)"""
+    grid_frames: int = 20000
+    """frames of the task's default data set (the main job's and the leaderboard grid's)"""
 
 
 NAVIGATION = TaskTraits(family="navigation", collect_policy="sticky-uniform", shard_frames=1000,
                         episodes="free-space", path_cost="position", inverse_model="regress", position_dims=2)
 MANIPULATION = TaskTraits(family="manipulation", collect_policy="rope-pick-place", shard_frames=100,
                           episodes="pick-place-moves", path_cost="step", inverse_model="heatmap",
-                          mirror_symmetric=True)
+                          mirror_symmetric=True, grid_frames=5000)  # a rope frame costs ~0.3 s to make
 
 
 @dataclass(frozen=True)

@@ -227,6 +227,26 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
         (False, 2, "main-n20000-s0", ("learned", "oracle")), (True, 3, "main-n20000-s0", ("learned",))]
 
 
+def test_the_default_grid_runs_every_task_at_its_own_data_size(tmp_path, monkeypatch, capsys):
+    """The default --run covers the five tasks; the rope's data sets are 5000 frames (the task's
+    grid_frames) and gt-greedy, which reads the agent's position, is skipped there with a note."""
+    seen = []
+    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: seen.append(cl) or {})
+    lb.run_grid(lb.LeaderboardConfig(run=True, seeds=(0,), ablations=False, escape_off=False, root=tmp_path))
+    assert [c.task for c in seen] == ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms", "rope"]
+    by_task = {c.task: c for c in seen}
+    assert by_task["rope"].frames == 5000 and by_task["rope"].data.name == "rope-n5000-s0"
+    assert by_task["rope"].run.name == "main-n5000-s0"
+    assert by_task["pointmass-ring"].frames == 20000 and by_task["pointmass-ring"].run.name == "main-n20000-s0"
+    assert "gt-greedy" in by_task["pointmass-open"].methods and "gt-greedy" not in by_task["rope"].methods
+    assert set(by_task["rope"].methods) == set(lb.LeaderboardConfig().methods) - {"gt-greedy"}
+    assert capsys.readouterr().out.count("rope: gt-greedy needs the agent's position") == 1
+    seen.clear()  # --frames sets every task's size
+    lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("rope",), seeds=(1,), frames=300, ablations=False,
+                                     escape_off=False, root=tmp_path))
+    assert [(c.frames, c.data.name) for c in seen] == [(300, "rope-n300-s1")]
+
+
 def test_no_main_runs_only_the_ablation_jobs(tmp_path, monkeypatch):
     ran = []
     monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: ran.append((cl.seed, cl.train_args)) or {})

@@ -267,3 +267,12 @@ def test_content_digest_reads_contents_falls_back_to_bytes_and_sees_a_replaced_f
     torch.save({"w": torch.arange(6.0) + 1, "train_seconds": 1.5}, tmp)
     os.replace(tmp, a)
     assert content_digest(a) != before
+
+
+def test_the_default_data_set_size_is_the_tasks_own():
+    from eval.closed_loop import default_data, default_run
+    assert default_data(ClosedLoopConfig(task="rope")).name == "rope-n5000-s0"
+    assert default_run(ClosedLoopConfig(task="pointmass-open", seed=2)).name == "main-n20000-s2"
+    assert default_data(ClosedLoopConfig(task="rope", frames=800, seed=1)).name == "rope-n800-s1"
+    with pytest.raises(ValueError, match="--frames 0"):
+        default_data(ClosedLoopConfig(task="pointmass-open", frames=0))
