@@ -11,6 +11,12 @@ baseline of the same probe is not run here (tests/test_baselines.py compares tra
     python bench/representations.py --data /tmp/p2v-data/open --reps vae crl hilp --out /tmp/p2v-reps \
         [--seed 0] [--threads 1] [--args "vae=--steps 500" "crl=--batch 128"] [--reuse]
 
+    python bench/representations.py --data DATA --folders RUN/reps/vae-*-s1 --out /tmp/p2v-probe
+
+`--folders` probes representations trained already (the closed loop's RUN/reps/<name>-<config hash>-s<seed>,
+e.g. a dev sweep's configs) instead of training --reps: their train seconds and config come from each
+folder's representation.json.
+
 Prints one row per representation (train seconds, probe R², the method's own numbers, its figure) and
 writes OUT/bench.json with every row, the machine's load average before/after, threads and device.
 Graph-run representations (plan2vec, local-metric) are trained by plan2vec.train, not here.
@@ -49,6 +55,9 @@ class Args:
     """probe: training frames"""
     n_val: int = 2000
     """probe: validation frames"""
+    folders: list[Path] = field(default_factory=list)
+    """probe these trained folders (with a representation.json, as the closed loop writes them) instead of
+    training --reps"""
     figure: Path | None = None
     """also draw each representation's distance to three goals over the validation frames, placed at
     their ground-truth positions (privileged; one row per representation) into this PNG"""
@@ -85,17 +94,32 @@ def main(a: Args) -> list[dict]:
     ds = open_dataset(a.data)
     view = TrainingView(ds)
     rows, load_before = [], os.getloadavg()
-    for ref in a.reps:
-        spec = resolve(ref)
+    todo = []  # (spec, folder, config dict or None, train seconds or None)
+    for folder in a.folders:
+        info_path = Path(folder) / "representation.json"
+        if not info_path.exists():
+            raise SystemExit(f"error: {folder}: no representation.json (not a trained representation folder)")
+        info = json.loads(info_path.read_text())
+        ref = info["name"] if str(info.get("source", "")).startswith("builtin:") else info["source"]
+        todo.append((resolve(ref), Path(folder), info.get("config"), info.get("train_seconds")))
+    for ref in ([] if a.folders else a.reps):
+        todo.append((resolve(ref), None, None, None))
+    for spec, given, given_config, given_seconds in todo:
+        ref = spec.name
         if spec.graph_run:
             print(f"{ref}: a graph-run representation (python -m plan2vec.train), skipped")
             continue
-        config = parse_config(spec, extra.get(ref, ""))
-        if hasattr(config, "threads"):
-            config.threads = a.threads
-        folder = a.out / spec.name / f"seed{a.seed}"
+        if given is not None:
+            folder, seconds, config = given, given_seconds, None
+        else:
+            config = parse_config(spec, extra.get(ref, ""))
+            if hasattr(config, "threads"):
+                config.threads = a.threads
+            folder = a.out / spec.name / f"seed{a.seed}"
         marker = folder / "bench_train.json"
-        if a.reuse and marker.exists():
+        if given is not None:
+            pass  # trained already: probed as it is
+        elif a.reuse and marker.exists():
             seconds = json.loads(marker.read_text())["train_seconds"]
         else:
             folder.mkdir(parents=True, exist_ok=True)
@@ -115,9 +139,9 @@ def main(a: Args) -> list[dict]:
                "goal_rank_rho": round(rank["rho"], 4),
                "latent_dim": probe["latent_dim"], "probe_seconds": round(time.time() - t0, 1),
                "method": _method_numbers(folder), "figures": figures, "folder": str(folder),
-               "config": config_dict(config)}
+               "config": given_config if config is None else config_dict(config)}
         rows.append(row)
-        print(f"{spec.name:>10}  train {seconds:7.1f} s  probe R² {probe['r2']:.3f} "
+        print(f"{(folder.name if given is not None else spec.name):>10}  train {seconds:7.1f} s  probe R² {probe['r2']:.3f} "
               f"({', '.join(f'{v:.3f}' for v in probe['r2_per_dim'])})  goal-rank ρ {rank['rho']:.3f}  d={probe['latent_dim']}  "
               f"{json.dumps(row['method'])}  {' '.join(figures)}")
     if a.figure is not None and rows:

@@ -276,3 +276,10 @@ def test_the_default_data_set_size_is_the_tasks_own():
     assert default_data(ClosedLoopConfig(task="rope", frames=800, seed=1)).name == "rope-n800-s1"
     with pytest.raises(ValueError, match="--frames 0"):
         default_data(ClosedLoopConfig(task="pointmass-open", frames=0))
+
+
+def test_the_probe_bench_refuses_a_folder_that_is_no_trained_representation(tiny, tmp_path, load_bench):
+    bench = load_bench("representations")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="empty: no representation.json"):
+        bench.main(bench.Args(data=tiny[1], folders=[tmp_path / "empty"], out=tmp_path / "out"))
