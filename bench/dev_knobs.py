@@ -113,12 +113,11 @@ def jobs(cfg: KnobsConfig) -> list[tuple[str, dict]]:
 
 
 def evaluate_all(cfg: KnobsConfig) -> Path:
-    from eval.closed_loop import evaluate, prepare
+    from eval.closed_loop import evaluate, prepare, task_frames
     results = Path(cfg.results or Path(cfg.root) / "results-dev")
     todo = jobs(cfg)
     for seed in cfg.seeds:
-        import sim
-        fields = {"task": cfg.task, "frames": cfg.frames or sim.traits(cfg.task).grid_frames, "seed": seed}
+        fields = {"task": cfg.task, "frames": task_frames(cfg.task, cfg.frames), "seed": seed}
         run = Path(cfg.root) / cfg.run_template.format(**fields)
         data = Path(cfg.root) / cfg.data_template.format(**fields)
         inv = run / "inverse_model.pt"

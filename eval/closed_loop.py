@@ -159,14 +159,18 @@ def data_seed(cfg: ClosedLoopConfig) -> int:
     return cfg.seed if cfg.data_seed is None else cfg.data_seed
 
 
-def frames_of(cfg) -> int:
-    """--frames, or the task's default data-set size (`sim.traits(task).grid_frames`)."""
-    if cfg.frames is not None:
-        if cfg.frames <= 0:
-            raise ValueError(f"--frames {cfg.frames}: expected a positive number of frames")
-        return int(cfg.frames)
+def task_frames(task: str, frames: int | None) -> int:
+    """`frames`, or the task's default data-set size (`sim.traits(task).grid_frames`)."""
+    if frames is not None:
+        if frames <= 0:
+            raise ValueError(f"--frames {frames}: expected a positive number of frames")
+        return int(frames)
     import sim
-    return sim.traits(cfg.task).grid_frames
+    return sim.traits(task).grid_frames
+
+
+def frames_of(cfg) -> int:
+    return task_frames(cfg.task, cfg.frames)
 
 
 def default_data(cfg: ClosedLoopConfig) -> Path:

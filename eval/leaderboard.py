@@ -652,7 +652,7 @@ def applies(method: str, task: str) -> bool:
 def run_grid(cfg: LeaderboardConfig) -> dict:
     """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
     --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
-    from eval.closed_loop import ClosedLoopConfig
+    from eval.closed_loop import ClosedLoopConfig, task_frames
 
     root = Path(cfg.root).resolve()
     jobs = []  # (task, seed, ablation tag, closed-loop config)
@@ -673,10 +673,9 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
             for tag, args in ABLATIONS.items():
                 for seed in cfg.seeds:
                     specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args, {}))
-    import sim
     skipped = set()
     for task, seed, tag, methods, servos, args, overrides in specs:
-        frames = cfg.frames if cfg.frames is not None else sim.traits(task).grid_frames
+        frames = task_frames(task, cfg.frames)
         keep = tuple(m for m in methods if applies(m, task))
         for m in sorted(set(methods) - set(keep)):
             if (task, m) not in skipped:
