@@ -10,7 +10,7 @@ the test ones. For every seed it needs the grid's trained run (`<root>/runs/<tas
 its data set and inverse model: `python eval/leaderboard.py --run` makes them) and evaluates each method
 with each value of each knob (learned servo, the end-to-end number), the other settings at their
 defaults. Results go to `<root>/results-dev/` (reused when complete), their compact records to
-`leaderboard/dev/records/<task>/`, and the table — success and SPL per setting, and the paired
+`leaderboard/dev/records/<task>/` (or `--out`), and the table — success and SPL per setting, and the paired
 difference from the default over the same (seed, episode) cells with the hierarchical bootstrap — to
 `leaderboard/dev/<task>.md` and `.json`, rebuilt from those records alone.
 """
@@ -72,6 +72,10 @@ class KnobsConfig:
     """data set under root"""
     results: Path | None = None
     """where the evaluations write (default <root>/results-dev)"""
+    out: Path = OUT
+    """folder of the committed dev records (`records/<task>/`) and tables (`<task>.md`, `.json`): this
+    checkout's leaderboard/dev by default; run from a grid worktree, point it at the checkout you commit
+    from, so the worktree's tracked files stay clean"""
     table_only: bool = False
     """only rebuild the table from leaderboard/dev/records/<task>/"""
     n_boot: int = 2000
@@ -149,18 +153,18 @@ def setting_label(rec: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "default"
 
 
-def copy_records(results: Path, task: str) -> None:
+def copy_records(results: Path, task: str, out: Path = OUT) -> None:
     for p in sorted((Path(results) / task).glob("*.jsonl")):
         recs = read_jsonl(p)
         if recs and recs[0].get("episode_set") == "dev":
-            write_jsonl_gz(OUT / "records" / task / (p.stem + ".jsonl.gz"), compact_records(recs))
+            write_jsonl_gz(Path(out) / "records" / task / (p.stem + ".jsonl.gz"), compact_records(recs))
 
 
-def table(task: str, n_boot: int = 2000) -> tuple[str, list[dict]]:
+def table(task: str, n_boot: int = 2000, out: Path = OUT) -> tuple[str, list[dict]]:
     groups: dict[tuple[str, str], dict[int, dict[int, dict]]] = {}
-    files = sorted((OUT / "records" / task).glob("*.jsonl.gz"))
+    files = sorted((Path(out) / "records" / task).glob("*.jsonl.gz"))
     if not files:
-        raise SystemExit(f"error: no dev records under {OUT / 'records' / task}; run without --table-only first")
+        raise SystemExit(f"error: no dev records under {Path(out) / 'records' / task}; run without --table-only first")
     for p in files:
         recs = read_jsonl(p)
         r0 = recs[0]
@@ -223,10 +227,10 @@ def main(argv=None) -> list[dict]:
     except sim.UnknownTaskError as e:
         raise SystemExit(f"error: {e}")
     if not cfg.table_only:
-        copy_records(evaluate_all(cfg), cfg.task)
-    md, rows = table(cfg.task, cfg.n_boot)
-    atomic_write_text(OUT / f"{cfg.task}.md", md)
-    atomic_write_text(OUT / f"{cfg.task}.json", json.dumps({"config": asdict(cfg) | {"root": None, "results": None},
+        copy_records(evaluate_all(cfg), cfg.task, cfg.out)
+    md, rows = table(cfg.task, cfg.n_boot, cfg.out)
+    atomic_write_text(Path(cfg.out) / f"{cfg.task}.md", md)
+    atomic_write_text(Path(cfg.out) / f"{cfg.task}.json", json.dumps({"config": asdict(cfg) | {"root": None, "results": None, "out": None},
                                                             "rows": rows}, indent=1, default=str) + "\n")
     print(md)
     return rows

@@ -38,22 +38,26 @@ def test_one_knob_at_a_time_and_the_defaults_once(knobs):
         knobs.jobs(knobs.KnobsConfig(knobs=("nope",)))
 
 
-def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path, monkeypatch):
-    monkeypatch.setattr(knobs, "OUT", tmp_path)
+def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path):
     files = {"a": _recs("dijkstra", 0, [1] * 10), "b": _recs("dijkstra", 0, [1, 0] * 5, escape=False),
              "c": _recs("dijkstra", 0, [1] * 10, dijkstra_weight="hops"),
              "d": _recs("dijkstra", 0, [1] * 10, cleanup=True, cleanup_failures=1, cleanup_episodes=None),
              "e": [r | {"ablation": "latent_dim=4"} for r in _recs("vae/greedy", 0, [1] * 10)]}
     for name, recs in files.items():
         write_jsonl_gz(tmp_path / "records" / "pointmass-cmaze" / f"{name}.jsonl.gz", compact_records(recs))
-    md, rows = knobs.table("pointmass-cmaze", n_boot=200)
+    md, rows = knobs.table("pointmass-cmaze", n_boot=200, out=tmp_path)
     by = {r["setting"]: r for r in rows}
     assert set(by) == {"default", "escape=False", "dijkstra_weight=hops", "cleanup_failures=1", "latent_dim=4"}
     assert by["escape=False"]["delta_success"]["mean"] == pytest.approx(-0.5)
     assert by["escape=False"]["delta_success"]["hi"] < 0 and "worse" in md
     assert by["dijkstra_weight=hops"]["delta_success"]["mean"] == 0 and "default" in md
     with pytest.raises(SystemExit, match="no dev records"):
-        knobs.table("pointmass-ring")
+        knobs.table("pointmass-ring", out=tmp_path)
+    # --out: the tables go where the records are, and the checkout's leaderboard/dev is not touched
+    committed = {p: p.stat().st_mtime_ns for p in (ROOT / "leaderboard" / "dev").rglob("*") if p.is_file()}
+    knobs.main(["--task", "pointmass-cmaze", "--table-only", "--out", str(tmp_path), "--n-boot", "200"])
+    assert (tmp_path / "pointmass-cmaze.md").read_text() == md
+    assert {p: p.stat().st_mtime_ns for p in (ROOT / "leaderboard" / "dev").rglob("*") if p.is_file()} == committed
 
 
 def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
