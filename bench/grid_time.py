@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from collect.atomic import write_text as atomic_write_text  # noqa: E402
-from eval.leaderboard import ESCAPE_OFF, LeaderboardConfig  # noqa: E402
+from eval.leaderboard import ESCAPE_OFF, LeaderboardConfig, applies  # noqa: E402
 
 OUT = ROOT / "leaderboard" / "timings"
 PASSES = (ESCAPE_OFF,)  # the passes the default grid runs after each default job (the clean-up is opt-in)
@@ -143,8 +143,11 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
     evaluated) and the projected default-grid wall time = seeds × their sum. Evaluations come only from
     the jobs that evaluated with the most processes any kept job used (the grid's default: the CPU cores).
     A stage that some task's jobs ran but this task's did not (e.g. its graph run was trained in an
-    earlier, unkept run) is taken from the median over the other tasks and named in `borrowed`. Returns
-    (per task, total over the measured tasks, or None when none is measured)."""
+    earlier, unkept run) is taken from the median over the other tasks of its family (sim.traits: a rope
+    episode costs some 20 point-mass ones), else over every task, and named in `borrowed`. A task is
+    projected for the methods that apply to it (`eval.leaderboard.applies`: no gt-greedy on the rope).
+    Returns (per task, total over the measured tasks, or None when none is measured)."""
+    import sim
     methods = sorted({m for j in jobs for m in j["methods"]})
     procs = max((j["eval_processes"] for j in jobs), default=1)
 
@@ -163,8 +166,8 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
                 parts.setdefault(f"pass:{j['tag']}", []).append(j["total"] / n)
         return parts
 
-    def seconds(k, v):  # a stage's projected seconds: the evaluations for every method measured anywhere
-        return v * len(methods) if k == "evaluate" or k.startswith("pass:") else v
+    def seconds(k, v, n):  # a stage's projected seconds: the evaluations for the task's n methods
+        return v * n if k == "evaluate" or k.startswith("pass:") else v
 
     everywhere = parts_of(jobs)
     per = {}
@@ -173,10 +176,13 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
         if not mine:
             continue
         parts = parts_of(mine)
+        kin = parts_of([j for j in jobs if sim.traits(j["task"]).family == sim.traits(task).family])
         borrowed = sorted(set(everywhere) - set(parts))
-        med = {k: seconds(k, float(np.median(parts.get(k) or everywhere[k]))) for k in sorted(set(parts) | set(borrowed))}
+        own = [m for m in methods if applies(m, task)]
+        med = {k: seconds(k, float(np.median(parts.get(k) or kin.get(k) or everywhere[k])), len(own))
+               for k in sorted(set(parts) | set(borrowed))}
         per[task] = {"stages": med, "per_seed": sum(med.values()), "grid": seeds * sum(med.values()),
-                     "jobs": len(mine), "borrowed": borrowed, "methods": methods, "eval_processes": procs}
+                     "jobs": len(mine), "borrowed": borrowed, "methods": own, "eval_processes": procs}
     total = sum(p["grid"] for p in per.values()) if per else None
     return per, total
 
@@ -201,20 +207,23 @@ def table(cfg: GridTimeConfig) -> str:
     lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
               "Per task: the median of each stage over the kept jobs that ran it, summed per seed, times "
               f"{cfg.seeds}; the evaluations and passes as the median seconds per method evaluated, times the "
-              f"{len(next(iter(per.values()))['methods']) if per else 0} methods the kept jobs evaluated "
-              f"({', '.join(next(iter(per.values()))['methods']) if per else ''}), from the jobs that evaluated with {next(iter(per.values()))['eval_processes'] if per else 1} process(es). Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
+              f"methods the kept jobs evaluated that apply to the task "
+              f"({', '.join(sorted({m for q in per.values() for m in q['methods']}))}; gt-greedy needs the agent's position), "
+              f"from the jobs that evaluated with {next(iter(per.values()))['eval_processes'] if per else 1} process(es). "
+              "A stage a task's kept jobs did not run is borrowed from the other tasks of its family, else from every task. "
+              "Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
               "share the cores and are not faster in total.", "",
-              "| task | kept jobs | per seed (min) | grid (h) | largest stages |", "|---|---|---|---|---|"]
+              "| task | kept jobs | methods | per seed (min) | grid (h) | largest stages |", "|---|---|---|---|---|---|"]
     for task in cfg.tasks:
         if task not in per:
-            lines.append(f"| {task} | 0 | not measured | not measured | |")
+            lines.append(f"| {task} | 0 | – | not measured | not measured | |")
             continue
         p = per[task]
         top = sorted(p["stages"].items(), key=lambda kv: -kv[1])[:4]
         big = ", ".join(f"{k} {v / 60:.1f} min ({100 * v / p['per_seed']:.0f} %)" for k, v in top)
         if p["borrowed"]:
             big += f"; from other tasks: {', '.join(p['borrowed'])}"
-        lines.append(f"| {task} | {p['jobs']} | {p['per_seed'] / 60:.1f} | {p['grid'] / 3600:.2f} | {big} |")
+        lines.append(f"| {task} | {p['jobs']} | {len(p['methods'])} | {p['per_seed'] / 60:.1f} | {p['grid'] / 3600:.2f} | {big} |")
     missing = [t for t in cfg.tasks if t not in per]
     lines += ["", f"Measured tasks together: **{total / 3600:.2f} h**" + (
         f"; not measured: {', '.join(missing)}." if missing else ".") if total is not None else "No task measured."]

@@ -55,7 +55,7 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
     assert per["pointmass-ring"]["per_seed"] == pytest.approx(90 + 400 + 700 + 300 + 2 * 75)
     (out / "v.json").unlink()
     text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "rope")))
-    assert "| rope | 0 | not measured |" in text and "not measured: rope" in text
+    assert "| rope | 0 | – | not measured |" in text and "not measured: rope" in text
 
 
 def test_evaluations_are_projected_from_the_jobs_with_the_most_evaluation_processes(gt, tmp_path):
@@ -91,3 +91,30 @@ def test_the_committed_grid_time_table_rebuilds_from_the_kept_timings(gt):
     if not list(out.glob("*.json")):
         pytest.skip("no kept timings committed")
     assert gt.table(gt.GridTimeConfig()) == (out / "grid_time.md").read_text()
+
+
+def test_a_stage_is_borrowed_from_the_tasks_family_and_only_applying_methods_are_projected(gt, tmp_path):
+    out = tmp_path / "timings"
+    methods = ["plan2vec/greedy", "gt-greedy"]
+    # the open room evaluated in one process (written before eval_processes): its evaluation is borrowed
+    _timings(tmp_path / "open.json", {"pointmass-open/seed0": {"train": 300.0, "total": 700.0}})
+    gt.keep(tmp_path / "open.json", out, "open")
+    _timings(tmp_path / "ring.json", {"pointmass-ring/seed0": {"train": 300.0, "total": 500.0}},  # evaluate 200
+             eval_processes=2)
+    gt.keep(tmp_path / "ring.json", out, "ring")
+    _timings(tmp_path / "rope.json", {"rope/seed0": {"train": 300.0, "total": 4300.0}},  # evaluate 4000
+             eval_processes=2)
+    gt.keep(tmp_path / "rope.json", out, "rope")
+    for name in ("open", "ring", "rope"):  # these jobs evaluated plan2vec/greedy and gt-greedy
+        p = out / f"{name}.json"
+        d = json.loads(p.read_text())
+        for r in d["runs"]:
+            r["methods"] = methods
+        p.write_text(json.dumps(d))
+    per, _ = gt.project(gt.load(out), ("pointmass-open", "pointmass-ring", "rope"), seeds=1)
+    # the open room borrows the ring's 100 s per method (not the rope's 2000), for both methods
+    assert per["pointmass-open"]["borrowed"] == ["evaluate"]
+    assert per["pointmass-open"]["stages"]["evaluate"] == pytest.approx(2 * 100.0)
+    # the rope has no agent position: gt-greedy is not projected there
+    assert per["rope"]["methods"] == ["plan2vec/greedy"]
+    assert per["rope"]["stages"]["evaluate"] == pytest.approx(2000.0)
