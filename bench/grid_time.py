@@ -101,27 +101,35 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
 
 def load(out: Path) -> list[dict]:
     """Every kept job (task, seed, tag), summed over the kept runs that ran a part of it (the grid is often
-    run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs."""
+    run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs.
+    A later run (by its `finished` time) that ran a training stage the job already holds (or, for a pass
+    without stages, evaluated a method it holds) is the job run again, not a part of it: it replaces the
+    earlier runs of that job."""
     jobs: dict[tuple, dict] = {}
+    runs = []
     for p in sorted(Path(out).glob("*.json")):
         try:
             d = json.loads(p.read_text())
         except ValueError as e:
             raise SystemExit(f"error: {p}: not valid JSON ({e})")
-        for r in d.get("runs", []):
-            for label, secs in r["jobs"].items():
-                task, seed, tag = parse_job(label)
-                j = jobs.setdefault((task, seed, tag), {"task": task, "seed": seed, "tag": tag, "stages": {},
-                                                        "total": 0.0, "methods": [], "threads": set(),
-                                                        "cpu_count": set(), "runs": 0, "eval_processes": 1})
-                for k, v in stages(secs).items():
-                    j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
-                j["total"] += float(secs["total"])
-                j["methods"] += [m for m in r.get("methods") or [] if m not in j["methods"]]
-                j["threads"].add(r.get("threads"))
-                j["cpu_count"].add(r.get("cpu_count"))
-                j["runs"] += 1
-                j["eval_processes"] = max(j["eval_processes"], int(r.get("eval_processes") or 1))
+        runs += [r for r in d.get("runs", [])]
+    for r in sorted(runs, key=lambda r: str(r.get("finished") or "")):
+        for label, secs in r["jobs"].items():
+            task, seed, tag = parse_job(label)
+            new = {"task": task, "seed": seed, "tag": tag, "stages": {}, "total": 0.0, "methods": [],
+                   "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1}
+            j = jobs.setdefault((task, seed, tag), new)
+            mine, held = set(stages(secs)) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
+            if j["runs"] and (mine & held or not mine and not held and set(r.get("methods") or []) & set(j["methods"])):
+                j = jobs[(task, seed, tag)] = new  # the job run again (a stage or a pass done twice)
+            for k, v in stages(secs).items():
+                j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
+            j["total"] += float(secs["total"])
+            j["methods"] += [m for m in r.get("methods") or [] if m not in j["methods"]]
+            j["threads"].add(r.get("threads"))
+            j["cpu_count"].add(r.get("cpu_count"))
+            j["runs"] += 1
+            j["eval_processes"] = max(j["eval_processes"], int(r.get("eval_processes") or 1))
     out_jobs = []
     for k in sorted(jobs):
         j = jobs[k]
@@ -144,7 +152,7 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
     the jobs that evaluated with the most processes any kept job used (the grid's default: the CPU cores).
     A stage that some task's jobs ran but this task's did not (e.g. its graph run was trained in an
     earlier, unkept run) is taken from the median over the other tasks of its family (sim.traits: a rope
-    episode costs some 20 point-mass ones), else over every task, and named in `borrowed`. A task is
+    episode costs about 16 point-mass ones), else over every task, and named in `borrowed`. A task is
     projected for the methods that apply to it (`eval.leaderboard.applies`: no gt-greedy on the rope).
     Returns (per task, total over the measured tasks, or None when none is measured)."""
     import sim

@@ -118,3 +118,16 @@ def test_a_stage_is_borrowed_from_the_tasks_family_and_only_applying_methods_are
     # the rope has no agent position: gt-greedy is not projected there
     assert per["rope"]["methods"] == ["plan2vec/greedy"]
     assert per["rope"]["stages"]["evaluate"] == pytest.approx(2000.0)
+
+
+def test_a_job_run_again_replaces_its_earlier_timing_instead_of_adding_to_it(gt, tmp_path):
+    out = tmp_path / "timings"
+    _timings(tmp_path / "a.json", {"pointmass-ring/seed1": {"train": 300.0, "total": 900.0},
+                                   "pointmass-ring/seed1-escape-off": {"total": 200.0}}, finished="2026-12-16T08:00:00")
+    gt.keep(tmp_path / "a.json", out, "a")
+    _timings(tmp_path / "b.json", {"pointmass-ring/seed1": {"train": 280.0, "total": 700.0},
+                                   "pointmass-ring/seed1-escape-off": {"total": 150.0}}, finished="2026-12-17T08:00:00")
+    gt.keep(tmp_path / "b.json", out, "b")
+    by = {j["tag"]: j for j in gt.load(out)}
+    assert by["default"]["stages"] == {"train": 280.0, "evaluate": 420.0} and by["default"]["runs"] == 1
+    assert by["escape-off"]["total"] == pytest.approx(150.0)
