@@ -112,17 +112,18 @@ def load(out: Path) -> list[dict]:
             d = json.loads(p.read_text())
         except ValueError as e:
             raise SystemExit(f"error: {p}: not valid JSON ({e})")
-        runs += [r for r in d.get("runs", [])]
+        runs += d.get("runs", [])
     for r in sorted(runs, key=lambda r: str(r.get("finished") or "")):
         for label, secs in r["jobs"].items():
             task, seed, tag = parse_job(label)
             new = {"task": task, "seed": seed, "tag": tag, "stages": {}, "total": 0.0, "methods": [],
                    "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1}
             j = jobs.setdefault((task, seed, tag), new)
-            mine, held = set(stages(secs)) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
+            parts = stages(secs)
+            mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
             if j["runs"] and (mine & held or not mine and not held and set(r.get("methods") or []) & set(j["methods"])):
                 j = jobs[(task, seed, tag)] = new  # the job run again (a stage or a pass done twice)
-            for k, v in stages(secs).items():
+            for k, v in parts.items():
                 j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
             j["total"] += float(secs["total"])
             j["methods"] += [m for m in r.get("methods") or [] if m not in j["methods"]]
