@@ -34,3 +34,18 @@ def _load_bench(stem: str, name: str | None = None):
 def load_bench():
     """load_bench("dev_knobs") → bench/dev_knobs.py as a module."""
     return _load_bench
+
+
+def run_python(args, *, ok: bool | None = True, timeout: float = 600, env: dict | None = None, tail: int = 3000):
+    """`python *args` in the repository root (args: a script path or `-m module`, then its arguments).
+    ok=True: assert it exits 0; ok=False: assert it fails; ok=None: no check. On a failed check the
+    assertion shows the last `tail` characters of stdout and stderr. Returns the CompletedProcess."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    r = subprocess.run([sys.executable, *map(str, args)], cwd=Path(__file__).resolve().parents[1],
+                       capture_output=True, text=True, timeout=timeout, env=env)
+    if ok is not None:
+        assert (r.returncode == 0) == ok, f"exit {r.returncode}\n" + r.stdout[-tail:] + r.stderr[-tail:]
+    return r

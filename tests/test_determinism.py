@@ -6,11 +6,10 @@ and the varying checkpoint bytes (torch named the archive after the temporary fi
 both showed up only across processes.
 """
 import hashlib
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_python
 
 from collect.core import CollectConfig, collect
 
@@ -28,8 +27,7 @@ def _sha(p: Path) -> str:
 
 
 def _train(args, timeout=600):
-    r = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    run_python(args, timeout=timeout)
 
 
 def test_the_graph_run_is_the_same_in_two_processes_at_two_threads(data, tmp_path):

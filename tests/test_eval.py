@@ -7,12 +7,11 @@ their goals.
 """
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_python
 
 import sim
 from collect.core import CollectConfig, collect
@@ -278,9 +277,7 @@ def test_stuck_escape_bans_the_waypoints_the_agent_cannot_reach():
 
 # ---- closed loop with the oracle ----------------------------------------------------------
 def _run_cli(args, timeout=900):
-    r = subprocess.run([sys.executable, str(CLI)] + args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    return r
+    return run_python([CLI, *args], timeout=timeout)
 
 
 def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_python
 
 import sim
 from collect.core import CollectConfig, collect
@@ -42,10 +43,7 @@ def source(tmp_path_factory):
 
 
 def _cli(*args, ok=True):
-    r = subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], cwd=ROOT, capture_output=True, text=True,
-                       timeout=300, env=os.environ.copy())
-    assert (r.returncode == 0) == ok, r.stdout[-2000:] + r.stderr[-3000:]
-    return r
+    return run_python([SCRIPT, *args], ok=ok, timeout=300)
 
 
 def _shard_files(root: Path) -> dict:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_python
 import scipy.sparse as sp
 
 from collect.core import CollectConfig, collect
@@ -198,10 +199,7 @@ def test_global_metric_save_load_round_trip(tmp_path, small_ds):
 
 
 def _cli(args, timeout=600):
-    cmd = [sys.executable, "-m", "plan2vec.train", *map(str, args), "--no-progress"]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
-    return r
+    return run_python(["-m", "plan2vec.train", *args, "--no-progress"], timeout=timeout, tail=4000)
 
 
 TINY = ["--local-metric.steps", "60", "--local-metric.val-pairs", "500", "--vi.eval-pairs", "100",

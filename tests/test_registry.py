@@ -3,12 +3,11 @@ ground-truth state, result identities that never reuse stale results, clear erro
 task registered under any id running the whole loop."""
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_python
 
 import sim
 from collect.core import CollectConfig, collect
@@ -35,7 +34,7 @@ def tiny(tmp_path_factory):
 
 
 def _cli(args, timeout=600):
-    return subprocess.run([sys.executable, str(CLI)] + args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return run_python([CLI, *args], ok=None, timeout=timeout)
 
 
 # ---- names ---------------------------------------------------------------------------------
