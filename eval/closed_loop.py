@@ -568,11 +568,13 @@ def result_stem(ident: dict) -> str:
 
 def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopConfig, models=None,
                  oracle_graph=None, inverse_path: Path | None = None, out_dir: Path | None = None,
-                 base: dict | None = None, step_change: float | None = None) -> tuple[list[dict], dict]:
+                 base: dict | None = None, step_change: float | None = None,
+                 bar_position: int = 0) -> tuple[list[dict], dict]:
     """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
 
     base: the identity and provenance fields every record carries; step_change: the data set's
-    `image_step_change` (computed here when None)."""
+    `image_step_change` (computed here when None); bar_position: the progress bar's row (one per
+    evaluation process; a bar on a row other than 0 is cleared when done)."""
     from tqdm import tqdm
 
     from eval.episodes import check_goal_image, goal_image
@@ -608,7 +610,7 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
     records = []
     bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True,
-               position=_BAR_POSITION, leave=_BAR_POSITION == 0)
+               position=bar_position, leave=bar_position == 0)
     for k, ep in enumerate(bar):
         gimg = goal_image(env, ep)
         match = check_goal_image(ep, gimg, es.task)
@@ -689,12 +691,7 @@ def _eval_worker(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_pa
                 return False
             taken[k] = 1
             return True
-    global _BAR_POSITION
-    _BAR_POSITION = position
-    evaluate(cfg, data, run, inverse_path, _take=take)
-
-
-_BAR_POSITION = 0  # progress-bar row of this evaluation process
+    evaluate(cfg, data, run, inverse_path, _take=take, _bar_position=position)
 
 
 def _evaluate_in_parallel(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
@@ -723,11 +720,12 @@ def _evaluate_in_parallel(cfg: ClosedLoopConfig, data: Path, run: Path | None, i
 
 
 def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
-             models=None, episode_set=None, _take=None) -> list[dict]:
+             models=None, episode_set=None, _take=None, _bar_position: int = 0) -> list[dict]:
     """Every job of cfg on the fixed episodes (`episode_set` overrides the task's committed set, for
     tests); returns the summaries (reusing complete result files). With several --eval-workers (and no
     `models` or `episode_set` given) the jobs are first run by that many processes.
-    `_take(k)`: in such a process, whether it takes job k (False: another one does)."""
+    `_take(k)`: in such a process, whether it takes job k (False: another one does); `_bar_position`:
+    that process's progress-bar row."""
     import torch
 
     import sim
@@ -815,7 +813,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         if cfg.escape and step_change is None:
             step_change = image_step_change(ds)  # once for every job of this data set
         recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,
-                                     inverse_path if servo == "learned" else None, out_dir, base, step_change)
+                                     inverse_path if servo == "learned" else None, out_dir, base, step_change,
+                                     bar_position=_bar_position)
         summaries.append({**summary, "records": recs})
     env.close()
     return summaries
