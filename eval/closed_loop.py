@@ -119,6 +119,12 @@ class ClosedLoopConfig:
     """decisions over which an unchanged image means stuck"""
     stuck_change: float = 0.25
     """stuck: mean |Δ pixel| over the window below this fraction of the data set's median one-step change"""
+    derive_escape_off: bool = True
+    """escape off: an episode whose complete escape-on result (same method, servo, graph, episodes and
+    settings) never detected a stuck window is taken from that result instead of simulated again — the
+    escape acts only on a detection, so the rollout is the same (planners that keep state across episodes,
+    `random`, are always simulated; so are episodes that record a GIF). The copied records name the result
+    they came from (`derived_from`) and keep its timings and code version; False simulates every episode"""
     cleanup: bool = False
     """graph clean-up (sparse graphical memory's remedy for false edges): before its evaluation, each method
     plays the task's `cleanup` episodes (same generator, its own seed; never test or dev) on the run's graph
@@ -569,12 +575,13 @@ def result_stem(ident: dict) -> str:
 def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopConfig, models=None,
                  oracle_graph=None, inverse_path: Path | None = None, out_dir: Path | None = None,
                  base: dict | None = None, step_change: float | None = None,
-                 bar_position: int = 0) -> tuple[list[dict], dict]:
+                 bar_position: int = 0, derive: tuple[str, list[dict]] | None = None) -> tuple[list[dict], dict]:
     """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
 
     base: the identity and provenance fields every record carries; step_change: the data set's
     `image_step_change` (computed here when None); bar_position: the progress bar's row (one per
-    evaluation process; a bar on a row other than 0 is cleared when done)."""
+    evaluation process; a bar on a row other than 0 is cleared when done); derive: (result key, records) of
+    the escape-on result whose undetected episodes this escape-off job copies (`derive_escape_off`)."""
     from tqdm import tqdm
 
     from eval.episodes import check_goal_image, goal_image
@@ -608,10 +615,16 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
     stem = result_stem(base["identity"]) if "identity" in base else f"{method.name.replace('/', '-')}--{servo_name}"
     base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
-    records = []
+    records, n_derived = [], 0
+    copyable = derivable_episodes(derive[1], planner) if derive is not None and escape is None else {}
     bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True,
                position=bar_position, leave=bar_position == 0)
     for k, ep in enumerate(bar):
+        src = copyable.get(ep.id) if k >= cfg.gifs else None
+        if src is not None:  # the escape-on rollout never detected a stuck window: the same rollout
+            records.append(derived_record(base, src, derive[0]))
+            n_derived += 1
+            continue
         gimg = goal_image(env, ep)
         match = check_goal_image(ep, gimg, es.task)
         rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method.name}/{servo_name} ep{ep.id}") \
@@ -623,9 +636,34 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
         records.append({**base, "episode": ep.id, "goal_image_match": match, **r})
         bar.set_postfix(success=f"{np.mean([x['success'] for x in records]):.2f}")
     summary = {**base, **summarise(records), "config": asdict(cfg), "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    if derive is not None:
+        summary["derived"] = {"from": derive[0], "episodes": n_derived}
+        print(f"[closed loop] {method.name}/{servo_name}: {n_derived} of {len(records)} episodes taken from the "
+              f"escape-on result {derive[0]} (no stuck window detected there)", flush=True)
     write_jsonl(out_dir / f"{stem}.jsonl", records)
     atomic_write_json(out_dir / f"{stem}.summary.json", summary)
     return records, summary
+
+
+def derivable_episodes(on_records: list[dict], planner) -> dict[int, dict]:
+    """The escape-on records, by episode id, that an escape-off job may copy: those that detected no stuck
+    window (the escape then never touched the planner: no ban, no new search), for a planner whose rollout
+    depends on its episode alone (`Planner.episode_independent`; not `random`, whose generator runs on
+    across episodes)."""
+    if not getattr(planner, "episode_independent", False):
+        return {}
+    return {int(r["episode"]): r for r in on_records if r.get("stuck_detections") == 0}
+
+
+def derived_record(base: dict, src: dict, src_key: str) -> dict:
+    """An escape-off record copied from the escape-on record `src`: this job's identity and provenance,
+    the source's rollout fields, timings, code version and machine, and `derived_from` its result key."""
+    rec = {**base, **{f: v for f, v in src.items() if f not in base}}
+    for f in ("code", "code_version", "machine"):
+        if f in src:
+            rec[f] = src[f]
+    rec["derived_from"] = src_key
+    return rec
 
 
 def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
@@ -812,9 +850,15 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             continue  # another evaluation process has it
         if cfg.escape and step_change is None:
             step_change = image_step_change(ds)  # once for every job of this data set
+        derive = None
+        if not cfg.escape and not cfg.cleanup and cfg.derive_escape_off:
+            on_ident = identity(dataclasses.replace(cfg, escape=True), method, servo, env, es, models, rep,
+                                inverse_sha, data_fp)
+            on_recs = _complete(out_dir / f"{result_stem(on_ident)}.jsonl", es, n, short_hash(on_ident))
+            derive = (short_hash(on_ident), on_recs) if on_recs is not None else None
         recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,
                                      inverse_path if servo == "learned" else None, out_dir, base, step_change,
-                                     bar_position=_bar_position)
+                                     bar_position=_bar_position, derive=derive)
         summaries.append({**summary, "records": recs})
     env.close()
     return summaries

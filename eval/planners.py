@@ -76,6 +76,9 @@ class Planner:
     1 mm cannot resolve the direction from 64 px images and the agent stalls."""
 
     name = "planner"
+    episode_independent = True
+    """an episode's decisions depend on that episode alone (what `begin` resets), not on earlier episodes:
+    an escape-off episode whose escape never fired is then the escape-on one (ClosedLoopConfig.derive_escape_off)"""
 
     def __init__(self, graph: GraphView, lookahead: int = 1, separation=None, min_separation: float = 0.0,
                  max_hops: int = 8):
@@ -282,6 +285,7 @@ class RandomPlanner(Planner):
     """A uniformly random graph neighbour each decision (the chance baseline)."""
 
     name = "random"
+    episode_independent = False  # one generator for the whole job: an episode's draws depend on the earlier ones
 
     def __init__(self, graph: GraphView, seed: int = 0, **sep):
         super().__init__(graph, 1, **sep)

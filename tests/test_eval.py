@@ -572,3 +572,37 @@ def test_cleanup_settings_out_of_range_are_one_error_line(tmp_path):
     for bad in ({"cleanup_failures": 0}, {"cleanup_episodes": 0}):
         with pytest.raises(SystemExit, match="--cleanup-failures must be >= 1"):
             check_inputs(ClosedLoopConfig(cleanup=True, results=tmp_path, **bad))
+
+
+def test_escape_off_copies_only_the_episodes_whose_escape_never_fired(cmaze_ds, tmp_path):
+    """The escape-off pass takes an episode from the complete escape-on result when no stuck window was
+    detected there: its records equal those of simulating every episode (timings and provenance aside);
+    episodes where the escape fired, and the random planner's (one generator across episodes), are
+    simulated."""
+    env = sim.make("pointmass-cmaze")
+    models, _ = _with_false_edges(fake_run(env, cmaze_ds), cmaze_ds, env, n=40)
+    common = dict(task="pointmass-cmaze", methods=("dijkstra", "random"), servos=("oracle",), references=(),
+                  episodes=30, gifs=0, progress=False, name="fake")
+    on = evaluate(ClosedLoopConfig(**common, results=tmp_path / "a"), cmaze_ds.root, None, None, models=models)
+    derived = evaluate(ClosedLoopConfig(**common, results=tmp_path / "a", escape=False), cmaze_ds.root, None, None,
+                       models=models)
+    simulated = evaluate(ClosedLoopConfig(**common, results=tmp_path / "b", escape=False, derive_escape_off=False),
+                         cmaze_ds.root, None, None, models=models)
+    by = lambda sums: {s["method"]: s for s in sums}  # noqa: E731
+    on, derived, simulated = by(on), by(derived), by(simulated)
+    quiet = {r["episode"] for r in on["dijkstra"]["records"] if r["stuck_detections"] == 0}
+    assert 5 <= len(quiet) <= 25, len(quiet)  # both kinds of episode occur (measured: 19 of 30 detect none)
+    d = derived["dijkstra"]
+    assert d["derived"] == {"from": on["dijkstra"]["result_key"], "episodes": len(quiet)}
+    assert {r["episode"] for r in d["records"] if "derived_from" in r} == quiet
+    assert "derived" not in simulated["dijkstra"] and "derived" not in on["dijkstra"]
+    assert derived["random"]["derived"]["episodes"] == 0  # never copied
+    drop = ("derived_from", "code", "code_version", "machine")
+    for m in ("dijkstra", "random"):
+        a = _without_times([{k: v for k, v in r.items() if k not in drop} for r in derived[m]["records"]])
+        b = _without_times([{k: v for k, v in r.items() if k not in drop} for r in simulated[m]["records"]])
+        assert a == b, m
+        assert derived[m]["success"] == simulated[m]["success"] and derived[m]["result_key"] == simulated[m]["result_key"]
+    # the escape changed the episodes it fired in: escape off is not escape on relabelled
+    off = {r["episode"]: r for r in simulated["dijkstra"]["records"]}
+    assert any(off[r["episode"]]["steps"] != r["steps"] for r in on["dijkstra"]["records"] if r["stuck_detections"])
