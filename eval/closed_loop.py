@@ -575,13 +575,16 @@ def result_stem(ident: dict) -> str:
 def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopConfig, models=None,
                  oracle_graph=None, inverse_path: Path | None = None, out_dir: Path | None = None,
                  base: dict | None = None, step_change: float | None = None,
-                 bar_position: int = 0, derive: tuple[str, list[dict]] | None = None) -> tuple[list[dict], dict]:
+                 bar_position: int = 0, derive: tuple[str, list[dict]] | None = None,
+                 goal_images: dict | None = None) -> tuple[list[dict], dict]:
     """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
 
     base: the identity and provenance fields every record carries; step_change: the data set's
     `image_step_change` (computed here when None); bar_position: the progress bar's row (one per
     evaluation process; a bar on a row other than 0 is cleared when done); derive: (result key, records) of
-    the escape-on result whose undetected episodes this escape-off job copies (`derive_escape_off`)."""
+    the escape-on result whose undetected episodes this escape-off job copies (`derive_escape_off`);
+    goal_images: episode id → goal image, filled and reused across the jobs of one episode set (the rope
+    draws a goal by rebuilding the world and replaying its moves: about a quarter of an episode's cost)."""
     from tqdm import tqdm
 
     from eval.episodes import check_goal_image, goal_image
@@ -625,7 +628,11 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
             records.append(derived_record(base, src, derive[0]))
             n_derived += 1
             continue
-        gimg = goal_image(env, ep)
+        gimg = goal_images.get(ep.id) if goal_images is not None else None
+        if gimg is None:
+            gimg = goal_image(env, ep)
+            if goal_images is not None:
+                goal_images[ep.id] = gimg
         match = check_goal_image(ep, gimg, es.task)
         rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method.name}/{servo_name} ep{ep.id}") \
             if k < cfg.gifs else None
@@ -805,6 +812,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     data_fp = _data_fingerprint(ds)
     train_code = (getattr(models, "config", None) or {}).get("code_version") if models is not None else None
     summaries, step_change = [], None
+    goal_images: dict[int, np.ndarray] = {}  # of `es`, drawn once for all its jobs
     out_dir = Path(cfg.results) / cfg.task
     job_cfg = cfg
     for k, (method, servo) in enumerate(all_jobs):
@@ -858,7 +866,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             derive = (short_hash(on_ident), on_recs) if on_recs is not None else None
         recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,
                                      inverse_path if servo == "learned" else None, out_dir, base, step_change,
-                                     bar_position=_bar_position, derive=derive)
+                                     bar_position=_bar_position, derive=derive, goal_images=goal_images)
         summaries.append({**summary, "records": recs})
     env.close()
     return summaries

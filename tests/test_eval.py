@@ -5,6 +5,7 @@ Numbers that must hold: the oracle planner with the oracle servo reaches ≥ 95%
 regenerated, and planners over a "latent = state" fake run (a test fixture, never product code) reach
 their goals.
 """
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -412,7 +413,7 @@ def _rope_available():
 
 
 @pytest.mark.skipif(not _rope_available(), reason="the rope task (PyBullet) is not available")
-def test_rope_episodes_and_closed_loop_through_the_task_api(tmp_path):
+def test_rope_episodes_and_closed_loop_through_the_task_api(tmp_path, monkeypatch):
     env = sim.make("rope")
     es = E.generate("rope", n=2, env=env)
     assert E.generate("rope", n=1, env=env).episodes[0] == es.episodes[0]  # deterministic
@@ -422,9 +423,19 @@ def test_rope_episodes_and_closed_loop_through_the_task_api(tmp_path):
         assert e.start_distance >= 2 * env.success_threshold
         assert E.image_sha256(E.goal_image(env, e)) == e.goal_image_sha256  # the goal spec replays exactly
     ds = open_dataset(collect(CollectConfig(task="rope", n=25, seed=5), out=tmp_path / "rope", progress=False))
-    cfg = ClosedLoopConfig(task="rope", methods=("oracle",), servos=("oracle",), references=(),
+    cfg = ClosedLoopConfig(task="rope", methods=("oracle", "random"), servos=("oracle",), references=(),
                            results=tmp_path / "res", gifs=1, progress=False)
+    drawn = []
+    def counted(env, ep, _draw=E.goal_image):
+        drawn.append(ep.id)
+        return _draw(env, ep)
+    monkeypatch.setattr(E, "goal_image", counted)
     out = {s["method"]: s for s in evaluate(cfg, ds.root, None, None, episode_set=es)}
+    assert sorted(drawn) == [0, 1]  # each goal drawn once for both jobs
+    # the second job, with the first job's goal images, has the records of that job run alone
+    alone = evaluate(dataclasses.replace(cfg, methods=("random",), results=tmp_path / "alone"), ds.root, None, None,
+                     episode_set=es)[0]
+    assert _without_times(alone["records"]) == _without_times(out["random"]["records"])
     for s in out.values():
         for r in s["records"]:
             assert r["steps"] <= r["budget"]
