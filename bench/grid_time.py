@@ -90,7 +90,9 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
                      "threads": c.get("threads"), "methods": c.get("methods"), "servos": c.get("servos"),
                      "frames": c.get("frames"),
                      # evaluation processes; runs before eval/leaderboard.py recorded them evaluated in one
-                     "eval_processes": int(r.get("eval_processes") or 1)})
+                     "eval_processes": int(r.get("eval_processes") or 1),
+                     # eval.closed_loop.EVAL_COST_VERSION; runs before it was recorded: 1
+                     "eval_cost_version": int(r.get("eval_cost_version") or 1)})
     if name is None:
         last = kept[-1]
         name = f"{last.get('code_version') or 'unknown'}-{(last.get('finished') or 'unknown').replace(':', '')}"
@@ -117,7 +119,7 @@ def load(out: Path) -> list[dict]:
         for label, secs in r["jobs"].items():
             task, seed, tag = parse_job(label)
             new = {"task": task, "seed": seed, "tag": tag, "stages": {}, "total": 0.0, "methods": [],
-                   "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1}
+                   "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1, "eval_cost_version": 1}
             j = jobs.setdefault((task, seed, tag), new)
             parts = stages(secs)
             mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
@@ -131,6 +133,7 @@ def load(out: Path) -> list[dict]:
             j["cpu_count"].add(r.get("cpu_count"))
             j["runs"] += 1
             j["eval_processes"] = max(j["eval_processes"], int(r.get("eval_processes") or 1))
+            j["eval_cost_version"] = max(j["eval_cost_version"], int(r.get("eval_cost_version") or 1))
     out_jobs = []
     for k in sorted(jobs):
         j = jobs[k]
@@ -150,7 +153,10 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
     """Per task: the median seconds of each stage (over its jobs that ran it; each pass of PASSES as one
     stage; evaluations as seconds per method evaluated, times the number of methods any kept job
     evaluated) and the projected default-grid wall time = seeds × their sum. Evaluations come only from
-    the jobs that evaluated with the most processes any kept job used (the grid's default: the CPU cores).
+    the jobs that evaluated with the most processes any kept job used (the grid's default: the CPU cores),
+    and of those only from the jobs of the newest evaluation cost version among the jobs they are taken
+    from (eval.closed_loop.EVAL_COST_VERSION: a later evaluation code that is cheaper supersedes the
+    earlier timings; a task whose jobs all predate it keeps its own).
     A stage that some task's jobs ran but this task's did not (e.g. its graph run was trained in an
     earlier, unkept run) is taken from the median over the other tasks of its family (sim.traits: a rope
     episode costs about 16 point-mass ones), else over every task, and named in `borrowed`. A task is
@@ -162,9 +168,10 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
 
     def parts_of(js):  # evaluations per method evaluated (jobs evaluate different numbers of methods)
         parts: dict[str, list[float]] = {}
+        ver = max((j["eval_cost_version"] for j in js if j["eval_processes"] == procs), default=1)
         for j in js:
             n = max(len(j["methods"]), 1)
-            evals = j["eval_processes"] == procs
+            evals = j["eval_processes"] == procs and j["eval_cost_version"] == ver
             if j["tag"] == "default":
                 for k, v in j["stages"].items():
                     if k != "evaluate":
@@ -206,11 +213,11 @@ def table(cfg: GridTimeConfig) -> str:
              "Built by `python bench/grid_time.py` from the timings of `eval/leaderboard.py --run` kept in "
              "`leaderboard/timings/` (minutes; a stage a job did not run — its output existed — is `–`; "
              "`evaluate` = the job's wall time minus its stages: every method on the test episodes, both servos).", "",
-             "| job | methods | threads | CPUs | eval procs | " + " | ".join(cols) + " | total |",
-             "|---|---|---|---|---|" + "---|" * len(cols) + "---|"]
+             "| job | methods | threads | CPUs | eval procs | eval cost v | " + " | ".join(cols) + " | total |",
+             "|---|---|---|---|---|---|" + "---|" * len(cols) + "---|"]
     for j in jobs:
         cells = [fmt(j["stages"].get(c)) for c in cols]
-        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | {j['eval_processes']} | "
+        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | {j['eval_processes']} | {j['eval_cost_version']} | "
                      + " | ".join(cells) + f" | {fmt(j['total'])} |")
     per, total = project(jobs, cfg.tasks, cfg.seeds)
     lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
@@ -218,7 +225,9 @@ def table(cfg: GridTimeConfig) -> str:
               f"{cfg.seeds}; the evaluations and passes as the median seconds per method evaluated, times the "
               f"methods the kept jobs evaluated that apply to the task "
               f"({', '.join(sorted({m for q in per.values() for m in q['methods']}))}; gt-greedy needs the agent's position), "
-              f"from the jobs that evaluated with {next(iter(per.values()))['eval_processes'] if per else 1} process(es). "
+              f"from the jobs that evaluated with {next(iter(per.values()))['eval_processes'] if per else 1} process(es) "
+              "and, of those, the task's newest evaluation cost version (`eval cost v`: a later, cheaper evaluation code "
+              "supersedes the earlier timings). "
               "A stage a task's kept jobs did not run is borrowed from the other tasks of its family, else from every task. "
               "Run one job at a time (`--threads 2` on a 2-core machine); jobs run side by side "
               "share the cores and are not faster in total.", "",

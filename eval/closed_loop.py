@@ -710,6 +710,10 @@ def variant_label(models, representation, escape: bool = True, cleanup: bool = F
     return "-".join(parts) or "default"
 
 
+EVAL_COST_VERSION = 2  # bumped by a change that makes an evaluation cheaper or costlier without changing its
+# records, so that bench/grid_time.py projects evaluations from the current cost (recorded in run_timings.json):
+# 2 = escape-off episodes copied from their escape-on twin where the escape never fired, goal images drawn
+# once per evaluation instead of once per job
 PARALLEL_MIN_EPISODES = 400  # auto --eval-workers: below this many episodes in all, one process (each process
 # loads the run itself, ~8 s of CPU measured, against ~0.25 s an episode)
 PARALLEL_MAX_FRAMES = 200_000  # auto --eval-workers: above this many frames, one process (each holds its own models)

@@ -719,7 +719,9 @@ def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardCo
     timing of each job over all runs, and `total_s` = the sum of the runs' wall times."""
     import os
 
+    from eval.closed_loop import EVAL_COST_VERSION
     run = {"total_s": round(seconds, 1), "jobs": timings, "config": asdict(cfg), "cpu_count": os.cpu_count(),
+           "eval_cost_version": EVAL_COST_VERSION,
            "eval_processes": (cfg.eval_workers or os.cpu_count() or 1) if cfg.backend == "local" else cfg.job_cpus,
            "code_version": code_version(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
     runs = []

@@ -131,3 +131,26 @@ def test_a_job_run_again_replaces_its_earlier_timing_instead_of_adding_to_it(gt,
     by = {j["tag"]: j for j in gt.load(out)}
     assert by["default"]["stages"] == {"train": 280.0, "evaluate": 420.0} and by["default"]["runs"] == 1
     assert by["escape-off"]["total"] == pytest.approx(150.0)
+
+
+def test_evaluations_of_a_newer_evaluation_cost_version_supersede_the_older_ones_of_the_task(gt, tmp_path):
+    out = tmp_path / "timings"
+    # the rope evaluated before the cheaper evaluation code (version 1, written before the field) ...
+    _timings(tmp_path / "old.json", {"rope/seed1": {"train": 300.0, "total": 2300.0},  # evaluate 2000
+                                     "rope/seed1-escape-off": {"total": 800.0}}, eval_processes=2)
+    gt.keep(tmp_path / "old.json", out, "old")
+    # ... and a seed evaluated with it, on models that existed (no training stage)
+    _timings(tmp_path / "new.json", {"rope/seed2": {"total": 1600.0}, "rope/seed2-escape-off": {"total": 100.0}},
+             eval_processes=2, eval_cost_version=2, finished="2026-12-18T08:00:00")
+    gt.keep(tmp_path / "new.json", out, "new")
+    # a point-mass task with only version-1 jobs keeps its own evaluations
+    _timings(tmp_path / "pm.json", {"pointmass-ring/seed0": {"train": 300.0, "total": 500.0}}, eval_processes=2)
+    gt.keep(tmp_path / "pm.json", out, "pm")
+    jobs = gt.load(out)
+    assert {(j["task"], j["seed"], j["tag"]): j["eval_cost_version"] for j in jobs}[("rope", 2, "default")] == 2
+    per, _ = gt.project(jobs, ("rope", "pointmass-ring"), seeds=1)
+    # 2 methods: evaluations 1600 / 2 = 800 per method (not the median with 1000), the pass 50 per method
+    assert per["rope"]["stages"] == {"train": 300.0, "evaluate": 1600.0, "pass:escape-off": 100.0}
+    assert per["pointmass-ring"]["stages"]["evaluate"] == pytest.approx(200.0)
+    text = gt.table(gt.GridTimeConfig(out=out, tasks=("rope", "pointmass-ring")))
+    assert "| rope seed 2 default | 2 | 2 | 2 | 2 | 2 |" in text and "| rope seed 1 default | 2 | 2 | 2 | 2 | 1 |" in text
