@@ -68,6 +68,18 @@ def stages(secs: dict) -> dict[str, float]:
     return out
 
 
+def _int_field(path: Path, r: dict, key: str) -> int:
+    """A run's integer field (absent: 1, the value of runs from before it was recorded); anything else
+    that is not an integer is an error naming the file."""
+    v = r.get(key)
+    if v is None:
+        return 1
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        raise SystemExit(f"error: {path}: {key} is {v!r}, not an integer") from None
+
+
 def keep(path: Path, out: Path, name: str | None = None) -> Path:
     """Copy the jobs of one run_timings.json (every run it holds) to out/<name>.json, without paths."""
     try:
@@ -90,9 +102,9 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
                      "threads": c.get("threads"), "methods": c.get("methods"), "servos": c.get("servos"),
                      "frames": c.get("frames"),
                      # evaluation processes; runs before eval/leaderboard.py recorded them evaluated in one
-                     "eval_processes": int(r.get("eval_processes") or 1),
+                     "eval_processes": _int_field(path, r, "eval_processes"),
                      # eval.closed_loop.EVAL_COST_VERSION; runs before it was recorded: 1
-                     "eval_cost_version": int(r.get("eval_cost_version") or 1)})
+                     "eval_cost_version": _int_field(path, r, "eval_cost_version")})
     if name is None:
         last = kept[-1]
         name = f"{last.get('code_version') or 'unknown'}-{(last.get('finished') or 'unknown').replace(':', '')}"
@@ -114,7 +126,18 @@ def load(out: Path) -> list[dict]:
             d = json.loads(p.read_text())
         except ValueError as e:
             raise SystemExit(f"error: {p}: not valid JSON ({e})")
-        runs += d.get("runs", [])
+        for r in d.get("runs", []) if isinstance(d, dict) else ():
+            if not isinstance(r, dict) or not isinstance(r.get("jobs"), dict):
+                raise SystemExit(f"error: {p}: a run without 'jobs' (not kept by bench/grid_time.py --add)")
+            r = {**r, "eval_processes": _int_field(p, r, "eval_processes"),
+                 "eval_cost_version": _int_field(p, r, "eval_cost_version")}
+            for label, secs in r["jobs"].items():
+                try:
+                    parse_job(label)
+                    stages(secs)
+                except (ValueError, TypeError, AttributeError) as e:
+                    raise SystemExit(f"error: {p}: job {label!r}: {e}") from None
+            runs.append(r)
     for r in sorted(runs, key=lambda r: str(r.get("finished") or "")):
         for label, secs in r["jobs"].items():
             task, seed, tag = parse_job(label)
@@ -132,8 +155,8 @@ def load(out: Path) -> list[dict]:
             j["threads"].add(r.get("threads"))
             j["cpu_count"].add(r.get("cpu_count"))
             j["runs"] += 1
-            j["eval_processes"] = max(j["eval_processes"], int(r.get("eval_processes") or 1))
-            j["eval_cost_version"] = max(j["eval_cost_version"], int(r.get("eval_cost_version") or 1))
+            j["eval_processes"] = max(j["eval_processes"], r["eval_processes"])
+            j["eval_cost_version"] = max(j["eval_cost_version"], r["eval_cost_version"])
     out_jobs = []
     for k in sorted(jobs):
         j = jobs[k]

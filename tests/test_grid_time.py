@@ -84,6 +84,21 @@ def test_a_file_that_is_not_a_grid_timing_is_an_error_naming_it(gt, tmp_path):
     odd = _timings(tmp_path / "odd.json", {"pointmass-open": {"total": 1.0}})
     with pytest.raises(SystemExit, match=r"odd\.json.*not a grid job label"):
         gt.keep(odd, tmp_path / "out")
+    # a kept file edited by hand: a version that is not a number, a job without its total
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    gt.keep(_timings(tmp_path / "ok.json", {"pointmass-open/seed0": {"total": 60.0}}), kept, "ok")
+    assert gt.load(kept)[0]["eval_cost_version"] == 1
+    (kept / "hand.json").write_text(json.dumps({"runs": [{"jobs": {"pointmass-open/seed1": {"total": 5.0}},
+                                                           "eval_cost_version": "two"}]}))
+    with pytest.raises(SystemExit, match=r"hand\.json: eval_cost_version is 'two', not an integer"):
+        gt.load(kept)
+    (kept / "hand.json").write_text(json.dumps({"runs": [{"jobs": {"pointmass-open/seed1": {"train": 5.0}}}]}))
+    with pytest.raises(SystemExit, match=r"hand\.json: job 'pointmass-open/seed1': .*no 'total'"):
+        gt.load(kept)
+    with pytest.raises(SystemExit, match=r"odd2\.json: eval_processes is 'x'"):
+        gt.keep(_timings(tmp_path / "odd2.json", {"pointmass-open/seed0": {"total": 1.0}}, eval_processes="x"),
+                tmp_path / "out")
 
 
 def test_the_committed_grid_time_table_rebuilds_from_the_kept_timings(gt):
