@@ -795,9 +795,11 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
                                                                       progress=cfg.progress)
     n = min(cfg.episodes or len(es.episodes), len(es.episodes))
+    t_workers = None  # when this call's evaluation processes started (what they wrote is not "reused")
     if _take is None and models is None and episode_set is None:
         workers = eval_workers(cfg, len(all_jobs), n, len(ds))
         if workers > 1:
+            t_workers = time.time()
             _evaluate_in_parallel(cfg, data, run, inverse_path, len(all_jobs), workers)
             cfg = dataclasses.replace(cfg, overwrite=False)  # what they wrote is read back, not redone
     env = sim.make(cfg.task)
@@ -856,7 +858,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, key)
         if recs is not None:
             if _take is None:
-                print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
+                if t_workers is None or (out_dir / f"{stem}.jsonl").stat().st_mtime < t_workers:
+                    print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
                 summaries.append({**recs[0], **summarise(recs), "records": recs})
             continue
         if _take is not None and not _take(k):

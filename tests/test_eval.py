@@ -322,6 +322,7 @@ def test_evaluation_processes_write_the_same_records_as_one(open_ds, tmp_path):
                         "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--episodes", "12",
                         "--no-progress", "--eval-workers", str(w)])
         assert ("with 2 processes" in out.stdout) == (w == 2), out.stdout[-2000:]
+        assert "reusing it" not in out.stdout  # what its processes just wrote is not reported as reused
         files = sorted((res / "pointmass-open").glob("*.jsonl"))
         got[w] = {p.name: _without_times([json.loads(l) for l in p.read_text().splitlines()]) for p in files}
         assert "| oracle | oracle |" in out.stdout and "| random | oracle |" in out.stdout
