@@ -129,22 +129,18 @@ def load(out: Path) -> list[dict]:
         for r in d.get("runs", []) if isinstance(d, dict) else ():
             if not isinstance(r, dict) or not isinstance(r.get("jobs"), dict):
                 raise SystemExit(f"error: {p}: a run without 'jobs' (not kept by bench/grid_time.py --add)")
-            r = {**r, "eval_processes": _int_field(p, r, "eval_processes"),
-                 "eval_cost_version": _int_field(p, r, "eval_cost_version")}
-            for label, secs in r["jobs"].items():
-                try:
-                    parse_job(label)
-                    stages(secs)
-                except (ValueError, TypeError, AttributeError) as e:
-                    raise SystemExit(f"error: {p}: job {label!r}: {e}") from None
-            runs.append(r)
-    for r in sorted(runs, key=lambda r: str(r.get("finished") or "")):
+            runs.append((p, {**r, "eval_processes": _int_field(p, r, "eval_processes"),
+                              "eval_cost_version": _int_field(p, r, "eval_cost_version")}))
+    for p, r in sorted(runs, key=lambda pr: str(pr[1].get("finished") or "")):
         for label, secs in r["jobs"].items():
-            task, seed, tag = parse_job(label)
+            try:
+                task, seed, tag = parse_job(label)
+                parts = stages(secs)
+            except (ValueError, TypeError, AttributeError) as e:
+                raise SystemExit(f"error: {p}: job {label!r}: {e}") from None
             new = {"task": task, "seed": seed, "tag": tag, "stages": {}, "total": 0.0, "methods": [],
                    "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1, "eval_cost_version": 1}
             j = jobs.setdefault((task, seed, tag), new)
-            parts = stages(secs)
             mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
             if j["runs"] and (mine & held or not mine and not held and set(r.get("methods") or []) & set(j["methods"])):
                 j = jobs[(task, seed, tag)] = new  # the job run again (a stage or a pass done twice)
