@@ -80,22 +80,34 @@ def _int_field(path: Path, r: dict, key: str) -> int:
         raise SystemExit(f"error: {path}: {key} is {v!r}, not an integer") from None
 
 
+def _check_run(path: Path, r, origin: str) -> list[tuple[tuple[str, int, str], dict[str, float], float]]:
+    """One run of a timing file, checked as both `keep` and `load` need it: a dict with `jobs`, each job
+    a grid label with a `total`, integer `eval_processes`/`eval_cost_version` (or none); returns per job
+    ((task, seed, tag), its stages, its total). Anything else is an error naming the file; `origin` says
+    what writes such files."""
+    if not isinstance(r, dict) or not isinstance(r.get("jobs"), dict):
+        raise SystemExit(f"error: {path}: a run without 'jobs' ({origin})")
+    for key in ("eval_processes", "eval_cost_version"):
+        _int_field(path, r, key)
+    parsed = []
+    for label, secs in r["jobs"].items():
+        try:
+            parsed.append((parse_job(label), stages(secs), float(secs["total"])))
+        except (ValueError, TypeError, AttributeError) as e:
+            raise SystemExit(f"error: {path}: job {label!r}: {e}") from None
+    return parsed
+
+
 def keep(path: Path, out: Path, name: str | None = None) -> Path:
     """Copy the jobs of one run_timings.json (every run it holds) to out/<name>.json, without paths."""
     try:
         d = json.loads(Path(path).read_text())
     except (OSError, ValueError) as e:
         raise SystemExit(f"error: {path}: not a readable run_timings.json ({e})")
-    runs = d.get("runs") or [d]
+    runs = d.get("runs") or [d] if isinstance(d, dict) else [d]
     kept = []
     for r in runs:
-        if not isinstance(r.get("jobs"), dict):
-            raise SystemExit(f"error: {path}: a run without 'jobs' (not written by eval/leaderboard.py --run)")
-        for label in r["jobs"]:
-            try:
-                parse_job(label)
-            except ValueError as e:
-                raise SystemExit(f"error: {path}: {e}")
+        _check_run(path, r, "not written by eval/leaderboard.py --run")
         c = r.get("config") or {}
         kept.append({"jobs": r["jobs"], "total_s": r.get("total_s"), "cpu_count": r.get("cpu_count"),
                      "code_version": r.get("code_version"), "finished": r.get("finished"),
@@ -127,17 +139,9 @@ def load(out: Path) -> list[dict]:
         except ValueError as e:
             raise SystemExit(f"error: {p}: not valid JSON ({e})")
         for r in d.get("runs", []) if isinstance(d, dict) else ():
-            if not isinstance(r, dict) or not isinstance(r.get("jobs"), dict):
-                raise SystemExit(f"error: {p}: a run without 'jobs' (not kept by bench/grid_time.py --add)")
-            runs.append((p, {**r, "eval_processes": _int_field(p, r, "eval_processes"),
-                              "eval_cost_version": _int_field(p, r, "eval_cost_version")}))
-    for p, r in sorted(runs, key=lambda pr: str(pr[1].get("finished") or "")):
-        for label, secs in r["jobs"].items():
-            try:
-                task, seed, tag = parse_job(label)
-                parts = stages(secs)
-            except (ValueError, TypeError, AttributeError) as e:
-                raise SystemExit(f"error: {p}: job {label!r}: {e}") from None
+            runs.append((p, r, _check_run(p, r, "not kept by bench/grid_time.py --add")))
+    for p, r, parsed in sorted(runs, key=lambda pr: str(pr[1].get("finished") or "")):
+        for (task, seed, tag), parts, total in parsed:
             new = {"task": task, "seed": seed, "tag": tag, "stages": {}, "total": 0.0, "methods": [],
                    "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1, "eval_cost_version": 1}
             j = jobs.setdefault((task, seed, tag), new)
@@ -146,13 +150,13 @@ def load(out: Path) -> list[dict]:
                 j = jobs[(task, seed, tag)] = new  # the job run again (a stage or a pass done twice)
             for k, v in parts.items():
                 j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
-            j["total"] += float(secs["total"])
+            j["total"] += total
             j["methods"] += [m for m in r.get("methods") or [] if m not in j["methods"]]
             j["threads"].add(r.get("threads"))
             j["cpu_count"].add(r.get("cpu_count"))
             j["runs"] += 1
-            j["eval_processes"] = max(j["eval_processes"], r["eval_processes"])
-            j["eval_cost_version"] = max(j["eval_cost_version"], r["eval_cost_version"])
+            j["eval_processes"] = max(j["eval_processes"], _int_field(p, r, "eval_processes"))
+            j["eval_cost_version"] = max(j["eval_cost_version"], _int_field(p, r, "eval_cost_version"))
     out_jobs = []
     for k in sorted(jobs):
         j = jobs[k]

@@ -745,9 +745,10 @@ def _eval_worker(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_pa
 
 
 def _evaluate_in_parallel(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
-                          n_jobs: int, workers: int) -> None:
+                          n_jobs: int, workers: int) -> set[int]:
     """Evaluate every job with `workers` spawned processes (each loads the data set and models itself);
-    the caller then reads the complete result files. A failed process is an error naming it."""
+    the caller then reads the complete result files. Returns the indices of the jobs those processes
+    evaluated (the others were complete before). A failed process is an error naming it."""
     import multiprocessing as mp
     ctx = mp.get_context("spawn")  # no fork: torch, faiss and the renderer's GL context do not survive one
     taken = ctx.Array("b", n_jobs)
@@ -767,6 +768,7 @@ def _evaluate_in_parallel(cfg: ClosedLoopConfig, data: Path, run: Path | None, i
     if failed:
         raise SystemExit(f"error: {', '.join(failed)} failed (its message is above); complete result files are "
                          f"kept and the next run resumes from them")
+    return {k for k in range(n_jobs) if taken[k]}
 
 
 def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
@@ -795,12 +797,11 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
                                                                       progress=cfg.progress)
     n = min(cfg.episodes or len(es.episodes), len(es.episodes))
-    t_workers = None  # when this call's evaluation processes started (what they wrote is not "reused")
+    fresh: set[int] = set()  # jobs this call's evaluation processes evaluated (their files are not "reused")
     if _take is None and models is None and episode_set is None:
         workers = eval_workers(cfg, len(all_jobs), n, len(ds))
         if workers > 1:
-            t_workers = time.time()
-            _evaluate_in_parallel(cfg, data, run, inverse_path, len(all_jobs), workers)
+            fresh = _evaluate_in_parallel(cfg, data, run, inverse_path, len(all_jobs), workers)
             cfg = dataclasses.replace(cfg, overwrite=False)  # what they wrote is read back, not redone
     env = sim.make(cfg.task)
     reps = representations_of(cfg)
@@ -858,7 +859,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, key)
         if recs is not None:
             if _take is None:
-                if t_workers is None or (out_dir / f"{stem}.jsonl").stat().st_mtime < t_workers:
+                if k not in fresh:
                     print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
                 summaries.append({**recs[0], **summarise(recs), "records": recs})
             continue

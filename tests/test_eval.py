@@ -330,6 +330,17 @@ def test_evaluation_processes_write_the_same_records_as_one(open_ds, tmp_path):
     for name in got[1]:
         assert got[1][name] == got[2][name], name
         assert len(got[2][name]) == 12
+    # one file removed: the processes redo it alone; only the file that was complete before is "reused"
+    res = tmp_path / "w2"
+    (gone,) = (res / "pointmass-open").glob("random--*.jsonl")
+    gone.unlink()
+    out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
+                    "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--episodes", "12",
+                    "--no-progress", "--eval-workers", "2"])
+    reused = [l for l in out.stdout.splitlines() if "reusing it" in l]
+    assert len(reused) == 1 and "/oracle--" in reused[0], reused
+    assert [json.loads(l) for l in gone.read_text().splitlines()] and \
+        _without_times([json.loads(l) for l in gone.read_text().splitlines()]) == got[2][gone.name]
 
 
 def test_eval_workers_auto_is_one_for_short_or_large_evaluations():

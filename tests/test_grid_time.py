@@ -96,6 +96,13 @@ def test_a_file_that_is_not_a_grid_timing_is_an_error_naming_it(gt, tmp_path):
     (kept / "hand.json").write_text(json.dumps({"runs": [{"jobs": {"pointmass-open/seed1": {"train": 5.0}}}]}))
     with pytest.raises(SystemExit, match=r"hand\.json: job 'pointmass-open/seed1': .*no 'total'"):
         gt.load(kept)
+    # --add checks a job as the table does: one without its total is refused before it is kept
+    with pytest.raises(SystemExit, match=r"nototal\.json: job 'pointmass-open/seed0': .*no 'total'"):
+        gt.keep(_timings(tmp_path / "nototal.json", {"pointmass-open/seed0": {"train": 1.0}}), tmp_path / "out")
+    with pytest.raises(SystemExit, match=r"list\.json: a run without 'jobs'"):
+        (tmp_path / "list.json").write_text("[1, 2]")
+        gt.keep(tmp_path / "list.json", tmp_path / "out")
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*.json"))
     with pytest.raises(SystemExit, match=r"odd2\.json: eval_processes is 'x'"):
         gt.keep(_timings(tmp_path / "odd2.json", {"pointmass-open/seed0": {"total": 1.0}}, eval_processes="x"),
                 tmp_path / "out")
