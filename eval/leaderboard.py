@@ -42,7 +42,7 @@ from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_wri
                          compact_records, write_jsonl_gz)
 
 RECORDS = ROOT / "leaderboard" / "records"  # the committed per-episode records the tables are built from
-from eval.methods import DEFAULT_METHODS
+from eval.methods import GRID_METHODS
 from eval.scoring import bootstrap_ci, episode_metric
 
 ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
@@ -103,8 +103,9 @@ class LeaderboardConfig:
     """--run: tasks (a method that needs what a task lacks, e.g. gt-greedy on the rope, is skipped there)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """--run: training seeds (≥ 3 for the leaderboard)"""
-    methods: tuple[str, ...] = DEFAULT_METHODS
-    """--run: methods (representation/planner or a reference planner)"""
+    methods: tuple[str, ...] = GRID_METHODS
+    """--run: methods (representation/planner or a reference planner; default: the main job's methods and the
+    baselines crl, hilp and qrl, every method of the leaderboard's default rows)"""
     servos: tuple[str, ...] = ("learned", "oracle")
     """--run: servos"""
     frames: int | None = None

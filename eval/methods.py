@@ -21,6 +21,9 @@ PLANNER_NAMES = REPRESENTATION_PLANNERS + REFERENCE_PLANNERS
 ALIASES = {"plan2vec-greedy": "plan2vec/greedy", "plan2vec-interp": "plan2vec/interp", "vae": "vae/greedy"}
 DEFAULT_METHODS = ("plan2vec/greedy", "plan2vec/interp", "local-metric/greedy", "dijkstra", "vae/greedy", "gt-greedy",
                    "oracle", "random")
+# the leaderboard grid's methods (`eval/leaderboard.py --run`): the main job's defaults and the temporal-distance
+# baselines (docs/BASELINES.md), so that one `--run` reproduces every default row the leaderboard holds
+GRID_METHODS = DEFAULT_METHODS + ("crl/greedy", "hilp/greedy", "qrl/greedy")
 # reference planners first among the fixed ones; representations in the order the user gives them
 REFERENCE_ORDER = ("dijkstra", "gt-greedy", "oracle", "random")
 

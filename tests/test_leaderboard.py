@@ -1,6 +1,7 @@
 """Leaderboard aggregation on fixture result files: intervals equal a direct computation, every row
 names task, method, servo, seeds, data-set size and code version; md/csv/json/plots are written."""
 import csv
+import gzip
 import json
 import subprocess
 import sys
@@ -240,6 +241,10 @@ def test_the_default_grid_runs_every_task_at_its_own_data_size(tmp_path, monkeyp
     assert by_task["pointmass-ring"].frames == 20000 and by_task["pointmass-ring"].run.name == "main-n20000-s0"
     assert "gt-greedy" in by_task["pointmass-open"].methods and "gt-greedy" not in by_task["rope"].methods
     assert set(by_task["rope"].methods) == set(lb.LeaderboardConfig().methods) - {"gt-greedy"}
+    # every method of the committed default rows is one the default --run runs (the baselines included)
+    committed = {json.loads(gzip.open(f, "rt").readline())["_common"]["method"]
+                 for f in (ROOT / "leaderboard" / "records").glob("pointmass-*/*.jsonl.gz")}
+    assert {"crl/greedy", "hilp/greedy", "qrl/greedy"} <= committed <= set(by_task["pointmass-open"].methods), committed
     assert capsys.readouterr().out.count("rope: gt-greedy needs the agent's position") == 1
     seen.clear()  # --frames sets every task's size
     lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("rope",), seeds=(1,), frames=300, ablations=False,
