@@ -116,6 +116,7 @@ class GraphTables:
         c = _clean(cost) if cost is not None else sp.csr_matrix((np.ones(a.nnz, np.float32), a.indices, a.indptr), shape=a.shape)
         if c.nnz != a.nnz or not np.array_equal(c.indices, a.indices):
             raise ValueError("cost must have the sparsity pattern of adj")
+        self.cost_csr = sp.csr_matrix((c.data.astype(np.float32), a.indices, a.indptr), shape=a.shape)  # whole graph
         rows = np.repeat(np.arange(n), np.diff(a.indptr))
         self._keys = rows.astype(np.int64) * n + a.indices  # sorted: rows ascending, columns sorted within
         self._cost_data = c.data.astype(np.float32)

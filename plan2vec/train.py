@@ -46,6 +46,7 @@ from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
 from plan2vec.graph import GraphConfig
 from plan2vec.local_metric import LocalMetricConfig
 from plan2vec.nets import pick_device, seed_torch
+from plan2vec.value_sweeps import GoalBank, goal_values, latent_values
 from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
                                     edge_costs, graph_planning_success, play, sample_pairs, transitions_from_games)
 
@@ -73,8 +74,9 @@ class ValueIterationConfig:
     """clear the replay buffer every this many epochs (on-policy value iteration)"""
     buffer: int = 50_000
     """replay capacity in transitions (oldest overwritten)"""
-    loss: Literal["mse", "huber"] = "mse"
-    """residual loss: 'mse' = ‖V − y‖², 'huber' = smooth-L1 (β = 1 hop)"""
+    loss: Literal["mse", "huber", "relative"] = "mse"
+    """residual loss: 'mse' = ‖V − y‖², 'huber' = smooth-L1 (β = 1 hop), 'relative' = ((V − y) / max(y, 1))²
+    (every pair weighs the same whatever its distance: greedy planning needs the near values' order)"""
     eval_every: int = 20
     """epochs between graph-planning-success evaluations on the held-out pairs (the learning curve)"""
     eval_pairs: int = 500
@@ -83,6 +85,17 @@ class ValueIterationConfig:
     """held-out pairs are at least this many graph hops apart"""
     checkpoint_every: int = 50
     """epochs between checkpoints (and one at the end)"""
+    targets: Literal["games", "sweeps", "both"] = "games"
+    """how the Bellman targets are formed: 'games' along the planning game's played paths (+ hindsight;
+    Algorithms 2/3); 'sweeps' value iteration proper: every node's target for `sweep_goals` goals per epoch
+    by min-plus sweeps over the whole graph (plan2vec/value_sweeps.py; hard variant)"""
+    sweep_goals: int = 16
+    """targets='sweeps': goals per epoch whose value rows over every node are computed"""
+    sweeps: int = 0
+    """targets='sweeps': min-plus sweeps per epoch from the node-latent cache (K-step look-ahead, bootstrapped
+    beyond K hops with γ); 0 = sweep to the fixed point: the exact discounted cost-to-go, no bootstrap"""
+    goal_bank: int = 128
+    """targets='sweeps': the newest goals kept for sampling (memory: goal_bank × nodes × 4 bytes)"""
 
 
 @dataclass
@@ -239,6 +252,11 @@ class ValueIteration:
         self.target.requires_grad_(False)
         self.opt = torch.optim.Adam(self.net.head_parameters(), lr=vi.lr)
         self.buffer = ReplayBuffer(vi.buffer, tables.max_degree if variant == "soft" else None)
+        self.bank = None
+        if vi.targets in ("sweeps", "both"):
+            if variant != "hard":
+                raise ValueError("--vi.targets sweeps forms hard (min) targets; the soft variant plays games")
+            self.bank = GoalBank(vi.goal_bank, tables.n, self.train_nodes)
         self.eval_pairs = eval_pairs
         self.eval_tables = eval_tables or tables
         self.step = 0
@@ -273,13 +291,43 @@ class ValueIteration:
         return {"game_reached": float(res.reached.mean()), "game_hops": float(res.hops.mean()), "added": len(tr)}
 
     def update(self) -> dict:
-        b = self.buffer.sample(self.vi.batch, self.rng)
-        y = torch.as_tensor(bellman_targets(b, self.tables, self.cache, self.game.gamma, self.variant,
-                                              self.game.terminal), device=self.device)
+        """One gradient step. targets 'games': a batch of game transitions (Bellman targets on the cache);
+        'sweeps': a batch of (node, goal) pairs of the goal bank; 'both': half of each."""
+        n_sweep = {"games": 0, "sweeps": self.vi.batch, "both": self.vi.batch // 2}[self.vi.targets]
+        xs, gs, ys = [], [], []
+        if n_sweep < self.vi.batch:
+            b = self.buffer.sample(self.vi.batch - n_sweep, self.rng)
+            xs.append(b.x), gs.append(b.g)
+            ys.append(bellman_targets(b, self.tables, self.cache, self.game.gamma, self.variant, self.game.terminal))
+        if n_sweep:
+            x, g, y = self.bank.sample(n_sweep, self.rng)
+            xs.append(x), gs.append(g), ys.append(y)
+        x, g = np.concatenate(xs), np.concatenate(gs)
+        y = torch.as_tensor(np.concatenate(ys).astype(np.float32), device=self.device)
         self.net.train()
-        z = self.net(self.net.from_precomputed(self.node_inputs[np.concatenate([b.x, b.g])]))
-        v = GlobalMetric.value(z[: len(b)], z[len(b):])
-        loss = F.mse_loss(v, y) if self.vi.loss == "mse" else F.smooth_l1_loss(v, y, beta=1.0)
+        z = self.net(self.net.from_precomputed(self.node_inputs[np.concatenate([x, g])]))
+        v = GlobalMetric.value(z[: len(x)], z[len(x):])
+        return self._step(v, y)
+
+    def sweep_round(self) -> dict:
+        """Value iteration proper: the target rows of `sweep_goals` new goals over every node (bank)."""
+        goals = self.rng.choice(self.train_nodes, size=min(self.vi.sweep_goals, len(self.train_nodes)), replace=False)
+        init = None
+        if self.vi.sweeps:
+            self.cache = self.node_latents(target=True)
+            init = latent_values(self.cache, goals)
+        y = goal_values(self.tables.cost_csr, goals, self.vi.sweeps, init, self.game.gamma)
+        self.bank.add(goals, y)
+        fin = np.isfinite(y)
+        return {"sweep_reachable": float(fin.mean()), "sweep_value_mean": float(y[fin].mean()) if fin.any() else float("nan")}
+
+    def _step(self, v, y) -> dict:
+        if self.vi.loss == "mse":
+            loss = F.mse_loss(v, y)
+        elif self.vi.loss == "huber":
+            loss = F.smooth_l1_loss(v, y, beta=1.0)
+        else:
+            loss = (((v - y) / y.clamp(min=1.0)) ** 2).mean()
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
@@ -308,11 +356,15 @@ class ValueIteration:
         t0 = time.time()
         if self.epoch % max(self.vi.clear_every, 1) == 0:
             self.buffer.clear()
-        self.refresh_cache()
         row = {"epoch": self.epoch}
-        row.update(self.play_round())
+        games = self.vi.targets in ("games", "both")
+        if self.bank is not None:
+            row.update(self.sweep_round())
+        if games:
+            self.refresh_cache()
+            row.update(self.play_round())
         if self.vi.eval_every and self.epoch % self.vi.eval_every == 0:
-            row.update(self.evaluate())
+            row.update(self.evaluate(None if games else self.node_latents(target=True)))
         stats = []
         for _ in range(min(self.vi.updates_per_epoch, self.vi.updates - self.step)):
             stats.append(self.update())
@@ -540,7 +592,9 @@ def train(cfg: TrainConfig) -> dict:
         rows.append(row)
         tb.add(row)
         bar.update(vi.step - before)
-        post = {"loss": f"{row['loss']:.3g}", "reached": f"{row['game_reached']:.2f}"}
+        post = {"loss": f"{row['loss']:.3g}"}
+        if "game_reached" in row:
+            post["reached"] = f"{row['game_reached']:.2f}"
         if "eval_success" in row:
             post["eval"] = f"{row['eval_success']:.3f}"
         bar.set_postfix(post)

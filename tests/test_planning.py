@@ -67,7 +67,7 @@ def pairs(small_ds, state_graph):
     return s, g, hops, np.setdiff1d(np.arange(len(small_ds)), val)
 
 
-def _vi(ds, graph, pairs, reward="binary", variant="hard", updates=600, seed=0, **game):
+def _vi(ds, graph, pairs, reward="binary", variant="hard", updates=600, seed=0, vi_targets="games", **game):
     import sim
     states = ds.states[graph.frames]
     cost, _ = edge_costs(graph.adj, reward, states, sim.make(ds.task).state_distance)
@@ -75,7 +75,7 @@ def _vi(ds, graph, pairs, reward="binary", variant="hard", updates=600, seed=0, 
     s, g, _, train_nodes = pairs
     game.setdefault("gamma", default_gamma(reward))
     return ValueIteration(states, tables, variant, 8, STATE_NET, PlanningGameConfig(**game),
-                          ValueIterationConfig(updates=updates, eval_every=0), seed, train_nodes, (s, g), device="cpu")
+                          ValueIterationConfig(updates=updates, eval_every=0, targets=vi_targets), seed, train_nodes, (s, g), device="cpu")
 
 
 def _train(vi):
@@ -303,3 +303,55 @@ def test_lazy_target_latents_equal_the_full_refresh(small_ds, state_graph, pairs
     for _ in range(3):
         row = vi.run_epoch()
     assert np.isfinite(row["loss"]) and vi.step == 30
+
+
+# ---------------------------------------------------------------------------------------------
+# value iteration proper (plan2vec/value_sweeps.py)
+def test_min_plus_sweeps_reach_the_exact_cost_to_go(state_graph, small_ds):
+    from plan2vec.value_sweeps import goal_values, latent_values, min_plus_sweep
+    cost, _ = edge_costs(state_graph.adj, "local_metric")
+    tables = GraphTables(state_graph.adj, cost)
+    goals = np.array([0, 500, 1700])
+    exact = goal_values(tables.cost_csr, goals)  # Dijkstra: the fixed point
+    assert exact.shape == (3, tables.n) and np.all(exact[np.arange(3), goals] == 0)
+    # Bellman-Ford sweeps from a bad initial guess (all zeros) converge to the same values
+    y = np.zeros((tables.n, 3), np.float32)
+    for _ in range(400):
+        y = min_plus_sweep(tables.cost_csr, y)
+        y[goals, np.arange(3)] = 0
+    fin = np.isfinite(exact.T)
+    assert np.allclose(y[fin], exact.T[fin], rtol=1e-4, atol=1e-4)
+    # one sweep is one Bellman backup: y1(x) = min over edges of cost + y0(x'), checked on 50 nodes by hand
+    z = np.random.default_rng(0).normal(size=(tables.n, 4)).astype(np.float32)
+    init = latent_values(z, goals)
+    y1 = goal_values(tables.cost_csr, goals, sweeps=1, init=init)
+    c = tables.cost_csr
+    for x in range(0, tables.n, tables.n // 50):
+        nb, cc = c.indices[c.indptr[x]:c.indptr[x + 1]], c.data[c.indptr[x]:c.indptr[x + 1]]
+        for j, g in enumerate(goals):
+            want = 0.0 if x == g else (cc + np.where(nb == g, 0.0, init[j, nb])).min()
+            assert y1[j, x] == pytest.approx(want, rel=1e-5)
+    # binary costs: the discounted fixed point is Σ_{k<hops} γ^k, what discounted sweeps converge to
+    hop, _ = edge_costs(state_graph.adj, "binary")
+    hop_tables = GraphTables(state_graph.adj, hop)
+    disc = goal_values(hop_tables.cost_csr, goals, gamma=0.9)
+    y = np.zeros((tables.n, 3), np.float32)
+    for _ in range(400):
+        y = min_plus_sweep(hop_tables.cost_csr, y, 0.9)
+        y[goals, np.arange(3)] = 0
+    fin = np.isfinite(disc.T)
+    assert np.allclose(y[fin], disc.T[fin], rtol=1e-4, atol=1e-4) and disc[fin.T].max() < 10
+
+
+def test_sweep_targets_train_phi_about_as_well_as_games(small_ds, state_graph, pairs):
+    """Value iteration proper (targets for every node of 16 goals per epoch) against the planning game's
+    targets along played paths, both 300 updates: the sweeps' φ beats the untrained φ by a wide margin and
+    comes within 10 points of the games' (on the mazes the games lead: docs/PLAN2VEC_FIGURES.md)."""
+    games = _vi(small_ds, state_graph, pairs, "binary", updates=300)
+    before = games.evaluate(games.node_latents())["eval_success_plain"]
+    _train(games)
+    sweeps = _vi(small_ds, state_graph, pairs, "binary", updates=300, vi_targets="sweeps", gamma=1.0)
+    _train(sweeps)
+    g = games.evaluate(games.node_latents())["eval_success_plain"]
+    s = sweeps.evaluate(sweeps.node_latents())["eval_success_plain"]
+    assert s >= before + 0.3 and s >= g - 0.1, (before, g, s)
