@@ -31,6 +31,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import copy
 import csv
+import dataclasses
+import json
 import platform
 import sys
 import time
@@ -58,9 +60,11 @@ LOG_FIELDS = ["step", "epoch", "wall_s", "loss", "v_mean", "target_mean", "game_
 class ValueIterationConfig:
     """Optimisation of φ on the Bellman residual of the planning game."""
 
-    updates: int = 8000
-    """total gradient steps (`--resume` continues the count up to this). Binary and local-metric costs
-    converge in ~2000 on the point-mass rooms; metric (gt) costs need ~7000 over the local-metric trunk"""
+    updates: int | None = None
+    """total gradient steps (`--resume` continues the count up to this); default (None): the budget rule
+    `budget_updates(nodes)` = 8000 × max(1, round(√(nodes / 90 000))): 8000 up to 200k nodes (binary and
+    local-metric costs converge in ~2000 on the point-mass rooms, metric (gt) costs need ~7000, the 90k-node
+    medium maze plateaus from ~6000), 24 000 at 900k (docs/PLAN2VEC_FIGURES.md, "Value iteration at scale")"""
     updates_per_epoch: int = 10
     """gradient steps per epoch; the node-latent cache is refreshed and new games played every epoch
     (values propagate about one hop per refresh, so short epochs converge in fewer gradient steps)"""
@@ -161,6 +165,19 @@ def _atomic_torch(path: Path, obj) -> None:
     atomic.torch_save(obj, path)
 
 
+BUDGET_BASE_UPDATES, BUDGET_BASE_NODES = 8000, 90_000
+
+
+def budget_updates(n_nodes: int) -> int:
+    """The value-iteration budget rule: 8000 × max(1, round(√(n_nodes / 90 000))) gradient steps.
+
+    8000 is where graph planning success of the 90k-node medium maze plateaus (bench/vi_budget.py); the square root
+    follows the graph: with the same games per update, the (start, goal) pairs per node shrink as 1/N, and
+    the values' hop range (the diameter in hops) barely grows with density (mean held-out hops 20 at 90k,
+    22 at 900k nodes), so the budget grows slower than N. Rounded to whole multiples of 8000."""
+    return BUDGET_BASE_UPDATES * max(1, round(float(np.sqrt(n_nodes / BUDGET_BASE_NODES))))
+
+
 LAZY_CACHE_FROM = 200_000  # nodes: from here up the target latents are computed for the nodes an epoch reads
 
 
@@ -226,6 +243,8 @@ class ValueIteration:
         if game.gamma is None:
             raise ValueError("PlanningGameConfig.gamma is None: resolve it first (planning_game.default_gamma(reward))")
         self.tables, self.variant = tables, variant
+        if vi.updates is None:  # the budget rule for this graph
+            vi = dataclasses.replace(vi, updates=budget_updates(tables.n))
         self.game, self.vi = game, vi
         self.device = device if isinstance(device, torch.device) else pick_device(device)
         seed_torch(seed)
@@ -570,6 +589,12 @@ def train(cfg: TrainConfig) -> dict:
     else:
         node_obs, feats = _observations(ds, cfg.obs, frames), None  # in RAM: every update reads a batch
 
+    budget = {"rule": "8000 × max(1, round(√(nodes / 90000)))", "nodes": int(len(frames)),
+              "updates": budget_updates(len(frames)), "given": cfg.vi.updates}
+    if cfg.vi.updates is None:  # the rule; config.json records the value used
+        cfg.vi.updates = budget["updates"]
+        _atomic_json(out / "config.json", {**json.loads((out / "config.json").read_text()), "config": asdict(cfg),
+                                          "budget": budget})
     vi = ValueIteration(node_obs, tables, cfg.variant, cfg.latent_dim, cfg.net, cfg.game, cfg.vi, cfg.seed,
                         train_nodes, (es, eg), eval_tables, cfg.device, trunk=lm, node_features=feats)
     if cfg.resume:
@@ -643,7 +668,7 @@ def train(cfg: TrainConfig) -> dict:
         "reference_state_latents": {**score(np.asarray(state_xy, np.float32)),
                                     "what": "the same greedy planner with ground-truth positions as latents "
                                             "(Euclidean heuristic): a yardstick for the graph, not a method"},
-        "steps": vi.step, "epochs": vi.epoch, "final_loss": rows[-2]["loss"] if len(rows) > 1 else None,
+        "budget": budget, "steps": vi.step, "epochs": vi.epoch, "final_loss": rows[-2]["loss"] if len(rows) > 1 else None,
         "cost_scale": cost_scale, "cost_unit": {"binary": "hops", "gt": "state distance", "local_metric": "f"}[cfg.reward],
         "graph_report": _graph_report(graph, ds),
         "seconds": {"local_metric": round(t_lm, 1), "graph": round(t_graph, 1),

@@ -228,6 +228,9 @@ def test_cli_image_run_writes_the_run_folder_contract(small_ds, tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     gps = summary["graph_planning_success"]
     assert 0 <= gps["success"] <= 1 and gps["n_pairs"] == 100 and summary["steps"] == 30
+    # the budget rule is recorded beside the budget given (--vi.updates overrides it)
+    assert summary["budget"]["given"] == 30 and summary["budget"]["updates"] == 8000
+    assert summary["budget"]["nodes"] == graph.n_nodes and "√" in summary["budget"]["rule"]
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["config"]["reward"] == "local_metric" and cfg["config"]["local_metric"]["obs"] == "image"
     assert cfg["data_meta"]["task"] == "pointmass-open"
@@ -355,3 +358,12 @@ def test_sweep_targets_train_phi_about_as_well_as_games(small_ds, state_graph, p
     g = games.evaluate(games.node_latents())["eval_success_plain"]
     s = sweeps.evaluate(sweeps.node_latents())["eval_success_plain"]
     assert s >= before + 0.3 and s >= g - 0.1, (before, g, s)
+
+
+def test_budget_rule_grows_with_the_graph_in_whole_multiples():
+    from plan2vec.train import budget_updates
+    sizes = [1_000, 18_000, 90_000, 200_000, 300_000, 900_000, 4_000_000]
+    got = [budget_updates(n) for n in sizes]
+    assert got[:4] == [8000] * 4  # the rooms (18k nodes) and the 100k mazes keep the 8000 measured there
+    assert got[5] == 24_000 and got[6] == 56_000
+    assert all(a <= b for a, b in zip(got, got[1:])) and all(g % 8000 == 0 for g in got)
