@@ -60,18 +60,55 @@ def record(run: Path, name: str, args: list[str]) -> dict:
             if r.get("eval_success"):
                 curve.append([int(r["step"]), float(r["wall_s"]), float(r["eval_success"]), float(r["eval_success_plain"])])
     gps = s["graph_planning_success"]
+    horizons = horizon_success(run)
     rec = {"task": s["task"], "nodes": s["n_nodes"], "name": name, "args": args, "seed": s["seed"],
            "updates": s["steps"], "latent_dim": s["latent_dim"], "targets": cfg["vi"].get("targets", "games"),
            "budget": s.get("budget"), "value_iteration_s": s["seconds"]["value_iteration"],
            "success": gps["success"], "success_plain": gps["success_plain"], "optimal_hops_mean": gps["optimal_hops_mean"],
            "load": [s["machine"].get("load_average_start"), s["machine"].get("load_average_end")],
            "code_version": json.loads((run / "config.json").read_text()).get("code_version"),
-           "curve": curve}
+           "horizons": horizons, "curve": curve}
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{s['task']}-n{s['n_nodes']}-{name}.json"
+    if path.exists():  # a re-recorded run keeps the arguments and note written for it before
+        old = json.loads(path.read_text())
+        rec["args"] = old.get("args", rec["args"])
+        if "note" in old:
+            rec["note"] = old["note"]
     from collect import atomic
     atomic.write_json(path, rec)
     return rec
+
+
+HORIZONS = (50, 100, 200)
+
+
+def horizon_success(run: Path) -> dict:
+    """Graph planning success of the run's φ (node_latents.npy) and of the ground-truth positions as latents
+    on the same held-out pairs at several hop horizons (the run's own score uses 50): on a denser graph a
+    greedy walk needs more hops for the same pairs, which a fixed horizon counts as failure."""
+    import numpy as np
+
+    from collect.dataset import open_dataset
+    from plan2vec.evaluate import EVAL_SEED, heldout_pairs, validation_nodes
+    from plan2vec.graph import Graph
+    from plan2vec.local_metric import LocalMetric
+    from plan2vec.planning_game import GraphTables, graph_planning_success
+
+    cfg = json.loads((run / "config.json").read_text())
+    ds = open_dataset(cfg["data"])
+    graph = Graph.load(run / "graph.npz")
+    lm = LocalMetric.load(run / "local_metric.pt", "cpu")
+    val, _ = validation_nodes(graph.frames, ds.frames("val"), graph.embeddings, lm, lambda f: np.asarray(ds.images[f]))
+    s, g, hops = heldout_pairs(graph.adj, val, cfg["config"]["vi"]["eval_pairs"], EVAL_SEED, cfg["config"]["vi"]["eval_min_hops"])
+    tables = GraphTables(graph.adj)
+    z = np.load(run / "node_latents.npy")
+    xy = np.asarray(ds.states[graph.frames][:, :2], np.float32)
+    out = {"optimal_hops_p50_p90_max": [float(v) for v in np.percentile(hops, [50, 90, 100])]}
+    for h in HORIZONS:
+        out[str(h)] = {"phi": graph_planning_success(None, z, s, g, h, tables=tables)["success"],
+                       "positions": graph_planning_success(None, xy, s, g, h, tables=tables)["success"]}
+    return out
 
 
 def table() -> str:
@@ -81,9 +118,13 @@ def table() -> str:
              "Graph planning success of φ on 500 held-out pairs (greedy on V, horizon 50 hops; 'plain' = memoryless "
              "greedy), seed 0, 2 threads. Every row of a (task, nodes) shares one local metric and graph. "
              "Seconds compare only between rows whose load average stayed near 2 (alone on the 2 cores).", "",
+             "The horizon columns replay the final φ (and the ground-truth positions as latents, 'xy') on the same "
+             "pairs with 50 / 100 / 200 hops ('–': recorded before the replay existed; "
+             "`--keep RUN` re-records a row whose run folder is still there).", "",
              "| task | nodes | variant | arguments | targets | d | updates | value iteration s | success | plain | "
-             "success at ¼ / ½ / ¾ of the updates | load (start → end) | code |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "success at ¼ / ½ / ¾ of the updates | φ at 50 / 100 / 200 hops | xy at 50 / 100 / 200 hops | "
+             "optimal hops p50 / p90 / max | load (start → end) | code |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in recs:
         c = r["curve"]
         at = []
@@ -93,8 +134,23 @@ def table() -> str:
         load = [(v[0] if isinstance(v, list) else v) for v in (r.get("load") or [None, None])]
         lines.append(f"| {r['task']} | {r['nodes']} | {r['name']} | `{' '.join(r['args']) or '(defaults)'}` | {r['targets']} | "
                      f"{r['latent_dim']} | {r['updates']} | {r['value_iteration_s']:.0f} | {r['success']:.3f} | "
-                     f"{r['success_plain']:.3f} | {' / '.join(at)} | {load[0]} → {load[1]} | {r.get('code_version')} |")
+                     f"{r['success_plain']:.3f} | {' / '.join(at)} | {_hz(r, 'phi')} | {_hz(r, 'positions')} | "
+                     f"{_hops(r)} | "
+                     f"{load[0]} → {load[1]} | {r.get('code_version')} |")
     return "\n".join(lines) + "\n"
+
+
+def _hz(r: dict, key: str) -> str:
+    """The row's success at each horizon ('–' for a row recorded before the horizon replay)."""
+    if "horizons" not in r:
+        return "–"
+    return " / ".join(f"{r['horizons'][str(h)][key]:.2f}" for h in HORIZONS)
+
+
+def _hops(r: dict) -> str:
+    if "horizons" not in r:
+        return "–"
+    return " / ".join(f"{v:.0f}" for v in r["horizons"]["optimal_hops_p50_p90_max"])
 
 
 def main(argv=None) -> None:
