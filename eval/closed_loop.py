@@ -343,7 +343,13 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
     inv = None
     if needs_inverse(cfg):
         inv = Path(cfg.inverse_model) if cfg.inverse_model else run / "inverse_model.pt"
-        if not inv.exists():
+        stale = None
+        if inv.exists() and not cfg.inverse_model and cfg.prepare:  # the run's own model, trained by an older default
+            from eval.inverse_model import stale_reason
+            stale = stale_reason(inv, cfg.inverse, cfg.task)
+            if stale:
+                print(f"[main job] {inv} was trained with {stale}: training it again", flush=True)
+        if not inv.exists() or stale:
             if not cfg.prepare:
                 raise SystemExit(f"error: {inv}: no inverse model (python -m eval.inverse_model --data DIR --out RUN)")
             from collect.dataset import open_dataset
@@ -532,6 +538,15 @@ def short_hash(obj) -> str:
 def agent_key(cfg: ClosedLoopConfig) -> str:
     """Short hash of the agent settings (kept in records for the tables; the protocol hash covers them)."""
     return short_hash(agent_settings(cfg))[:12]
+
+
+def inverse_pair_range(path: Path) -> int | None:
+    """k_max of the inverse model's training pairs, from the report beside it (None without one)."""
+    report = Path(path).with_suffix(".json")
+    try:
+        return int(json.loads(report.read_text())["k_max"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def file_sha(path: Path) -> str:
@@ -817,6 +832,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     if any(m.planner == "oracle" for m, _ in all_jobs) or models is None:
         oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None)
     inverse_sha = file_sha(inverse_path) if inverse_path else None
+    inverse_pairs = inverse_pair_range(inverse_path) if inverse_path else None
     data_fp = _data_fingerprint(ds)
     train_code = (getattr(models, "config", None) or {}).get("code_version") if models is not None else None
     summaries, step_change = [], None
@@ -854,7 +870,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
                 "data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
                 "variant": getattr(models, "variant", {}) if models is not None else {},
                 "inverse_model": str(inverse_path) if inverse_path and servo == "learned" else None,
-                "inverse_model_sha": inverse_sha if servo == "learned" else None}
+                "inverse_model_sha": inverse_sha if servo == "learned" else None,
+                "servo_pairs_k_max": inverse_pairs if servo == "learned" else None}
         stem = result_stem(ident)
         recs = None if cfg.overwrite else _complete(out_dir / f"{stem}.jsonl", es, n, key)
         if recs is not None:

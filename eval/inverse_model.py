@@ -1,15 +1,20 @@
 """The learned servo's inverse model: (current image, target image) → action, from the data set only.
 
-Training pairs are (x_t, x_{t+k}) of one episode with k uniform in 1..k_max, and the target is
-- `sum` (point mass default): clip(a_t + … + a_{t+k−1}) to the action bounds. The point mass is
-  strongly damped (time constant 0.06 s < the 0.2 s decision step), so displacement is linear in the
-  summed actions: the clipped sum is the single command that covers the k-step displacement in one
-  step, saturated (full speed toward the target) when it is farther than one step can go. This is a
-  one-step "go there" command that is well defined for any k; the first action of a random k-step
-  walk is not, and the mean action (`mean`) mixes k into the magnitude (an agent that moves at
-  ~half speed);
-- `first` (rope default, with k_max = 1): the action a_t itself — for the rope, the one pick-and-place
-  that turns x_t into x_{t+1}.
+Training pairs are (x_t, x_{t+k}) of one episode with k uniform in 1..k_max (default 1: consecutive
+frames), and the target is
+- `sum` (point mass default): clip(a_t + … + a_{t+k−1}) to the action bounds (with k = 1, a_t). The
+  point mass is strongly damped (time constant 0.06 s < the 0.2 s decision step), so in free space the
+  displacement is linear in the summed actions and the clipped sum is the one-step command that covers a
+  k-step displacement. Walls break that: pushing into a wall moves nothing along its normal and its
+  friction slows the motion along it, and a random walk that reaches a wall spends steps pushing into it.
+  With k > 1 those pushes enter the summed target of every pair that ends along a wall, and the model
+  learns to press into walls when asked to slide along them: the agent crawls (measured: the oracle
+  planner with the learned servo solved 72 and 59 of 100 dev episodes of pointmaze-medium and -large
+  with k_max = 4, 100 and 100 with k_max = 1 — docs/EVAL.md). With k = 1 the image pair shows what the
+  action did, so a push that a wall absorbed is seen as one;
+  the mean action (`mean`) mixes k into the magnitude (an agent that moves at ~half speed);
+- `first` (rope default): the action a_t itself — for the rope, the one pick-and-place that turns x_t
+  into x_{t+1}.
 The network sees both frames and their difference, [x, x', x' − x] (9 channels, average-pooled to
 32 px), through the shared CNN trunk (`plan2vec.nets.ConvEncoder`), and a tanh head scaled to the task's action bounds; loss =
 MSE in units of the half action range. Only the training split is used for training; the report gives
@@ -33,6 +38,7 @@ from plan2vec.nets import ConvEncoder, MLPEncoder, pick_device, seed_torch, to_i
 from collect import atomic
 
 FORMAT_VERSION = 1
+DEFAULT_K_MAX = 1  # pairs of consecutive frames (see the module doc: why not more)
 
 
 @dataclass
@@ -40,7 +46,8 @@ class InverseModelConfig:
     """Train the learned servo's inverse model on a data set's (frame, later frame) → action pairs."""
 
     k_max: int | None = None
-    """pairs are k = 1..k_max steps apart (default: 4 for the point mass, 1 for the rope)"""
+    """pairs are k = 1..k_max steps apart (default 1 for every task: with k > 1 the point mass's summed
+    target carries the pushes that walls absorbed, and the servo presses into walls; see the module doc)"""
     target: Literal["auto", "sum", "mean", "first"] = "auto"
     """regression target: the clipped sum or the mean of the k actions, or the first action (auto: sum
     for the point mass, first for the rope)"""
@@ -82,7 +89,7 @@ def _pick_place(task: str) -> bool:
 
 def resolve(cfg: InverseModelConfig, task: str) -> tuple[int, str]:
     rope = _pick_place(task)
-    k = cfg.k_max if cfg.k_max is not None else (1 if rope else 4)
+    k = cfg.k_max if cfg.k_max is not None else DEFAULT_K_MAX
     target = cfg.target if cfg.target != "auto" else ("first" if rope else "sum")
     if k < 1:
         raise ValueError(f"k_max must be at least 1, got {k}")
@@ -102,6 +109,25 @@ def resolve_arch(cfg: InverseModelConfig, task: str) -> tuple[str, int, int]:
     steps = cfg.steps if cfg.steps is not None else (1500 if arch == "heatmap" else 1000)
     batch = cfg.batch if cfg.batch is not None else (32 if arch == "heatmap" else 128)
     return arch, int(steps), int(batch)
+
+
+def stale_reason(path, cfg: InverseModelConfig, task: str) -> str | None:
+    """Why the inverse model at `path` is not what `cfg` trains today (its pair range, target or
+    architecture differ, read from the report beside it), or None when it is (or has no report)."""
+    report = Path(path).with_suffix(".json")
+    if not report.exists():
+        return None
+    import json
+    try:
+        r = json.loads(report.read_text())
+    except (OSError, ValueError):
+        return None
+    k, target = resolve(cfg, task)
+    arch = resolve_arch(cfg, task)[0]
+    have = {"k_max": r.get("k_max"), "target": r.get("target"), "arch": r.get("arch", arch)}
+    want = {"k_max": k, "target": target, "arch": arch}
+    diff = [f"{key} {have[key]} (now {want[key]})" for key in want if have[key] != want[key]]
+    return ", ".join(diff) or None
 
 
 class InverseModel(nn.Module):

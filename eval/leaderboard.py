@@ -201,6 +201,26 @@ def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
     return rows
 
 
+def servo_pairs(rec: dict) -> int | None:
+    """k_max of the training pairs of a learned-servo record's inverse model. Records written before the
+    field carry the default of their time: 4 for the point mass, 1 for the rope's pick-and-place model."""
+    if rec.get("servo") != "learned":
+        return None
+    if rec.get("servo_pairs_k_max") is not None:
+        return int(rec["servo_pairs_k_max"])
+    import sim
+    return 1 if sim.traits(rec["task"]).inverse_model == "heatmap" else 4
+
+
+def servo_cell(r: dict) -> str:
+    """The servo column: 'learned' for the current default pairs, else the pair range it was trained on."""
+    from eval.inverse_model import DEFAULT_K_MAX
+    ks = r.get("servo_pairs_k_max") or []
+    if r["servo"] != "learned" or ks == [DEFAULT_K_MAX] or not ks:
+        return r["servo"]
+    return f"learned (pairs k ≤ {max(ks)})"
+
+
 def _sorted_set(values) -> list:
     return sorted({v for v in values if v is not None}, key=str)
 
@@ -225,7 +245,8 @@ def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000
            "threads": {str(s): by_seed[s][0].get("threads") for s in seeds},
            "train_seconds": {str(s): by_seed[s][0].get("train_seconds") for s in seeds},
            "episodes_version": _sorted_set(r.get("episodes_version") for r in allrecs),
-           "variant": r0.get("variant", {})}
+           "variant": r0.get("variant", {}),
+           "servo_pairs_k_max": _sorted_set(servo_pairs(r) for r in allrecs)}
     for m in ROW_METRICS:
         groups = [{r["episode"]: episode_metric(r, m) for r in by_seed[s]} for s in seeds]
         mean, lo, hi = bootstrap_ci(groups, n_boot=n_boot, seed=boot_seed)
@@ -378,7 +399,9 @@ def markdown(rows: list[dict], meta: dict) -> str:
     lines.append("Success and SPL in %, mean [95% bootstrap CI: seeds resampled, then episodes jointly across seeds]; "
                  "steps = mean decision steps of successful episodes; plan ms = median planning time per decision, "
                  "plan ms/ep = mean planning time per episode; train s = mean training wall time of the "
-                 "representation per seed; code = evaluation commit(s).")
+                 "representation per seed; code = evaluation commit(s). Servo 'learned (pairs k ≤ 4)': an inverse "
+                 "model trained on frame pairs up to 4 steps apart, the default before consecutive frames "
+                 "(docs/EVAL.md, 'Inverse model'): such a row is due for a re-run with the current servo.")
     for task in sorted({r["task"] for r in rows}):
         for ep_set in ("test", "dev"):
             for part, sel in (("", lambda r: r["ablation"] == "default"), (" — ablations", lambda r: r["ablation"] != "default")):
@@ -394,7 +417,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 lines.append("|" + "---|" * len(head))
                 labels = _labels(rs)
                 for i, r in enumerate(rs):
-                    cells = [labels[i], r["servo"]] + ([r["ablation"]] if part else []) + [
+                    cells = [labels[i], servo_cell(r)] + ([r["ablation"]] if part else []) + [
                         _fmt(r["success"], pct=True), _fmt(r["spl"], pct=True),
                         _fmt_plain(r["steps_success"]["mean"], 1), _fmt_plain(r["final_distance"]["mean"], 3)]
                     if imp:

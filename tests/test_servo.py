@@ -1,0 +1,100 @@
+"""The learned servo's training pairs (eval/inverse_model.py) and the evidence for them
+(bench/servo_follow.py, leaderboard/dev/servo_follow/): consecutive frames by default, a run's model
+trained under another default is named and trained again, and the committed dev figures say why."""
+import json
+from pathlib import Path
+
+import pytest
+
+from eval.inverse_model import DEFAULT_K_MAX, InverseModelConfig, resolve, stale_reason
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLLOW = ROOT / "leaderboard" / "dev" / "servo_follow"
+
+
+@pytest.mark.parametrize("task,target", [("pointmaze-medium", "sum"), ("pointmass-open", "sum"), ("rope", "first")])
+def test_the_default_pairs_are_consecutive_frames(task, target):
+    assert DEFAULT_K_MAX == 1
+    assert resolve(InverseModelConfig(), task) == (1, target)
+    assert resolve(InverseModelConfig(k_max=4), task) == (4, target)  # still an option
+    with pytest.raises(ValueError, match="k_max must be at least 1"):
+        resolve(InverseModelConfig(k_max=0), task)
+
+
+def _report(path: Path, **kw) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.with_suffix(".json").write_text(json.dumps({"k_max": 1, "target": "sum", "arch": "regress", **kw}))
+    return path
+
+
+def test_a_model_trained_under_another_default_is_named(tmp_path):
+    cfg = InverseModelConfig()
+    old = _report(tmp_path / "old" / "inverse_model.pt", k_max=4)
+    assert stale_reason(old, cfg, "pointmaze-medium") == "k_max 4 (now 1)"
+    assert stale_reason(old, InverseModelConfig(k_max=4), "pointmaze-medium") is None  # asked for explicitly
+    assert stale_reason(_report(tmp_path / "new" / "inverse_model.pt"), cfg, "pointmaze-medium") is None
+    mean = _report(tmp_path / "mean" / "inverse_model.pt", k_max=4, target="mean")
+    assert stale_reason(mean, cfg, "pointmass-open") == "k_max 4 (now 1), target mean (now sum)"
+    assert stale_reason(tmp_path / "none" / "inverse_model.pt", cfg, "pointmass-open") is None  # no report: trusted
+
+
+@pytest.fixture(scope="module")
+def open_ds(tmp_path_factory):
+    from collect.core import CollectConfig, collect
+    from collect.dataset import open_dataset
+    return open_dataset(collect(CollectConfig(task="pointmass-open", n=1000, seed=5, workers=1),
+                                out=tmp_path_factory.mktemp("servo") / "open", progress=False))
+
+
+def test_the_default_pairs_label_each_frame_with_its_own_action(open_ds):
+    """k = 1 and the 'sum' target: the label of (x_t, x_t+1) is a_t itself (clipped to the bounds), the
+    action the image pair shows the effect of."""
+    import numpy as np
+
+    from eval.inverse_model import PairSampler
+    k, target = resolve(InverseModelConfig(), open_ds.task)
+    s = PairSampler(open_ds, "train", k, target, seed=0, low=-np.ones(2), high=np.ones(2))
+    i, j, y = s.sample(500)
+    assert (j - i == 1).all()
+    np.testing.assert_allclose(y, np.clip(np.asarray(open_ds.actions)[i], -1, 1), atol=1e-6)
+
+
+def test_the_servo_follow_table_rebuilds_from_its_records(load_bench):
+    bench = load_bench("servo_follow", "servo_follow_bench")
+    assert bench.table() == (ROOT / "leaderboard" / "dev" / "servo_follow.md").read_text()
+
+
+def _follow(task: str, k: int) -> dict:
+    (path,) = FOLLOW.glob(f"{task}-n*-s0-k{k}.json")
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("task", ["pointmaze-medium", "pointmaze-large"])
+def test_consecutive_pairs_let_the_servo_follow_the_oracle_plan_through_a_maze(task):
+    """The committed dev evidence behind the default: with pairs up to 4 steps apart the servo pressed
+    into walls (whole OGBench tasks failed); with consecutive frames it follows the plan."""
+    new, old = _follow(task, DEFAULT_K_MAX), _follow(task, 4)
+    assert new["episodes"] == old["episodes"] == 100 and new["episode_set"] == "dev"
+    assert new["success"] >= 0.95 and new["success"] - old["success"] >= 0.2
+    assert min(new["success_by_group"].values()) >= 0.9 > min(old["success_by_group"].values())
+    assert new["moved_per_decision_m"] > 1.3 * old["moved_per_decision_m"]  # old: pinned at walls
+
+
+@pytest.mark.parametrize("task", ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms"])
+def test_consecutive_pairs_cost_the_rooms_nothing(task):
+    new, old = _follow(task, DEFAULT_K_MAX), _follow(task, 4)
+    assert new["success"] >= old["success"] - 0.02 and new["success"] >= 0.97
+
+
+def test_the_leaderboard_names_a_row_made_with_the_old_servo():
+    """A learned-servo row says when its inverse model was trained on pairs other than consecutive frames
+    (records before the field: the point mass's old default k ≤ 4, the rope's 1)."""
+    from eval.leaderboard import servo_cell, servo_pairs
+    old = {"task": "pointmass-cmaze", "servo": "learned"}
+    new = {**old, "servo_pairs_k_max": 1}
+    assert (servo_pairs(old), servo_pairs(new)) == (4, 1)
+    assert servo_pairs({"task": "rope", "servo": "learned"}) == 1
+    assert servo_pairs({"task": "pointmass-cmaze", "servo": "oracle"}) is None
+    assert servo_cell({"servo": "learned", "servo_pairs_k_max": [4]}) == "learned (pairs k ≤ 4)"
+    assert servo_cell({"servo": "learned", "servo_pairs_k_max": [1]}) == "learned"
+    assert servo_cell({"servo": "oracle", "servo_pairs_k_max": []}) == "oracle"
