@@ -704,6 +704,26 @@ def _complete(path: Path, es, n: int, key: str) -> list[dict] | None:
     return recs
 
 
+def setting_diffs(agent: dict, planner_settings: dict | None = None) -> dict:
+    """The closed-loop settings of a result that differ from the defaults (ClosedLoopConfig), besides the
+    escape and the clean-up switch, which have their own labels ('escape-off', 'cleanup'): a setting
+    variant of a method is an ablation row, never a second default row."""
+    defaults = ClosedLoopConfig()
+    diff = {k: v for k, v in (agent or {}).items()
+            if k not in ("escape", "cleanup") and hasattr(defaults, k) and v != getattr(defaults, k)}
+    diff.update({k: v for k, v in (planner_settings or {}).items() if hasattr(defaults, k) and v != getattr(defaults, k)})
+    return diff
+
+
+def settings_label(label: str, agent: dict, planner_settings: dict | None = None) -> str:
+    """`label` (a variant label, 'default' for none) with the differing settings appended ('k=v')."""
+    diff = setting_diffs(agent, planner_settings)
+    if not diff:
+        return label
+    parts = [] if label == "default" else [label]
+    return "-".join(parts + [f"{k}={v}" for k, v in sorted(diff.items())])
+
+
 def variant_label(models, representation, escape: bool = True, cleanup: bool = False) -> str:
     """The row's ablation label: graph-run settings that differ from the defaults (reward, value iteration,
     latent dim, observations), then the representation's non-default config fields."""
@@ -848,7 +868,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         key = short_hash(ident)
         base = {"identity": ident, "result_key": key, "task": cfg.task, "method": method.name,
                 "representation": method.representation, "planner": method.planner, "servo": servo,
-                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": variant_label(models, rep, cfg.escape, cfg.cleanup),
+                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": settings_label(variant_label(models, rep, cfg.escape, cfg.cleanup), agent_settings(cfg),
+                                            ident["planner"]["settings"]),
                 "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
                 "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],
                 "agent_key": agent_key(cfg), "agent": agent_settings(cfg),

@@ -165,12 +165,28 @@ class NoRecords(SystemExit):
     """No result records were found: nothing to build (the existing tables are left untouched)."""
 
 
+def row_ablation(rec: dict) -> str:
+    """The record's ablation label with its non-default closed-loop settings (`--min-separation 1.5`,
+    `--dijkstra-weight hops`, ...) appended: one default row per (task, data-set size, method, servo), and a
+    setting variant is an ablation row named by its setting (records written before the label carried the
+    settings get them here)."""
+    from eval.closed_loop import setting_diffs
+    label = rec.get("ablation", "default")
+    planner = ((rec.get("identity") or {}).get("planner") or {}).get("settings") or {}
+    have = label.split("-")
+    missing = [f"{k}={v}" for k, v in sorted(setting_diffs(rec.get("agent") or {}, planner).items())
+               if f"{k}={v}" not in have]
+    if not missing:
+        return label
+    return "-".join(([] if label == "default" else [label]) + missing)
+
+
 def row_key(rec: dict) -> tuple:
     """What makes two results one row (differing only in seed): read from the record's identity, and the
     data-set size (a method at 100k and at 1M frames is two rows)."""
     ident = rec.get("identity") or {}
     rep = ident.get("representation") or {}
-    return (rec["task"], rec["method"], rec["servo"], rec.get("ablation", "default"), rep.get("config_hash"),
+    return (rec["task"], rec["method"], rec["servo"], row_ablation(rec), rep.get("config_hash"),
             json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
             rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"),
             rec.get("data_frames"))

@@ -386,3 +386,35 @@ def test_paired_comparison_of_plan2vec_with_each_baseline(tmp_path):
     assert h["seeds"] == [0, 1, 2] and abs(h["success"]["mean"] - 25.0) < 1e-9  # 10 of 40 episodes
     assert 0 < h["success"]["lo"] < 25 < h["success"]["hi"] and h["verdict"] == "ahead"
     assert comps["dijkstra"]["verdict"] == "tie" and comps["dijkstra"]["success"]["mean"] == 0
+
+
+def test_a_setting_variant_is_an_ablation_row_never_a_second_default():
+    """Records whose closed-loop settings differ from the defaults land in an ablation row named by the
+    setting, whether the label was written with the record (new) or not (records before the rule)."""
+    from eval.closed_loop import ClosedLoopConfig, agent_settings
+    from eval.leaderboard import row_ablation, row_key
+    agent = agent_settings(ClosedLoopConfig())
+    ident = {"planner": {"settings": {"dijkstra_weight": "metric"}}}
+    base = {"task": "pointmaze-large", "method": "dijkstra", "servo": "learned", "identity": ident, "agent": agent}
+    assert row_ablation({**base, "ablation": "default"}) == "default"
+    wide = {**base, "ablation": "default", "agent": {**agent, "min_separation": 1.5}}
+    assert row_ablation(wide) == "min_separation=1.5"
+    assert row_ablation({**wide, "ablation": "min_separation=1.5"}) == "min_separation=1.5"  # written by the closed loop
+    hops = {**base, "ablation": "escape-off", "agent": {**agent, "escape": False},
+            "identity": {"planner": {"settings": {"dijkstra_weight": "hops"}}}}
+    assert row_ablation(hops) == "escape-off-dijkstra_weight=hops"
+    assert row_key(wide) != row_key({**base, "ablation": "default"})
+
+
+def test_the_committed_leaderboard_has_one_default_row_per_method_servo_and_size():
+    import json as _json
+    rows = _json.loads((ROOT / "leaderboard" / "leaderboard.json").read_text())
+    rows = rows["rows"] if isinstance(rows, dict) else rows
+    seen = {}
+    for r in rows:
+        if r["ablation"] != "default":
+            continue
+        k = (r["task"], r["episode_set"], tuple(r["data_frames"]), r["method"], r["servo"])
+        assert k not in seen, f"two default rows for {k}"
+        seen[k] = r
+    assert seen
