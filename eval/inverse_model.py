@@ -1,17 +1,18 @@
 """The learned servo's inverse model: (current image, target image) → action, from the data set only.
 
-Training pairs are (x_t, x_{t+k}) of one episode with k uniform in 1..k_max (default 1: consecutive
-frames), and the target is
-- `sum` (point mass default): clip(a_t + … + a_{t+k−1}) to the action bounds (with k = 1, a_t). The
-  point mass is strongly damped (time constant 0.06 s < the 0.2 s decision step), so in free space the
-  displacement is linear in the summed actions and the clipped sum is the one-step command that covers a
-  k-step displacement. Walls break that: pushing into a wall moves nothing along its normal and its
-  friction slows the motion along it, and a random walk that reaches a wall spends steps pushing into it.
-  With k > 1 those pushes enter the summed target of every pair that ends along a wall, and the model
-  learns to press into walls when asked to slide along them: the agent crawls (measured: the oracle
-  planner with the learned servo solved 72 and 59 of 100 dev episodes of pointmaze-medium and -large
-  with k_max = 4, 100 and 100 with k_max = 1 — docs/EVAL.md). With k = 1 the image pair shows what the
-  action did, so a push that a wall absorbed is seen as one;
+Training pairs are (x_t, x_{t+k}) of one episode with k uniform in 1..k_max (default 2), and the target is
+- `sum` (point mass default): clip(a_t + … + a_{t+k−1}) to the action bounds. The point mass is
+  strongly damped (time constant 0.06 s < the 0.2 s decision step), so in free space the displacement is
+  linear in the summed actions and the clipped sum is the one-step command that covers a k-step
+  displacement. Walls break that: pushing into a wall moves nothing along its normal and its friction
+  slows the motion along it, and a random walk that reaches a wall spends steps pushing into it. Over
+  k up to 4 those pushes enter the summed target of many pairs that end along a wall, and the model
+  learns to press into walls when asked to slide along them: the agent crawls or stalls at corners
+  (oracle planner + learned servo on the dev episodes: whole OGBench tasks of pointmaze-medium and
+  -large lost with k_max = 4, every episode solved with 1 or 2). With k = 1 only, the model never sees
+  a target beyond one step, and the learned graph's waypoints (chained to 0.9 of a one-step move, some
+  farther) are then followed worse (pointmaze-large dev: plan2vec/greedy and dijkstra lose 16 points
+  against k_max = 2). Dev figures: `leaderboard/dev/servo_follow.md` (docs/EVAL.md, "Inverse model");
   the mean action (`mean`) mixes k into the magnitude (an agent that moves at ~half speed);
 - `first` (rope default): the action a_t itself — for the rope, the one pick-and-place that turns x_t
   into x_{t+1}.
@@ -38,7 +39,7 @@ from plan2vec.nets import ConvEncoder, MLPEncoder, pick_device, seed_torch, to_i
 from collect import atomic
 
 FORMAT_VERSION = 1
-DEFAULT_K_MAX = 1  # pairs of consecutive frames (see the module doc: why not more)
+DEFAULT_K_MAX = 2  # pairs one or two frames apart (see the module doc: why not more, why not fewer)
 
 
 @dataclass
@@ -46,8 +47,9 @@ class InverseModelConfig:
     """Train the learned servo's inverse model on a data set's (frame, later frame) → action pairs."""
 
     k_max: int | None = None
-    """pairs are k = 1..k_max steps apart (default 1 for every task: with k > 1 the point mass's summed
-    target carries the pushes that walls absorbed, and the servo presses into walls; see the module doc)"""
+    """pairs are k = 1..k_max steps apart (default 2 for every task but the rope's pick-and-place model,
+    which reads one move per pair: 1; with k up to 4 the point mass's summed target carries the pushes that
+    walls absorbed and the servo presses into walls, with 1 it follows far waypoints worse; module doc)"""
     target: Literal["auto", "sum", "mean", "first"] = "auto"
     """regression target: the clipped sum or the mean of the k actions, or the first action (auto: sum
     for the point mass, first for the rope)"""
@@ -87,9 +89,14 @@ def _pick_place(task: str) -> bool:
     return sim.traits(task).inverse_model == "heatmap"
 
 
+def default_k_max(task: str) -> int:
+    """The task's default pair range: 1 for a pick-and-place model (one move per pair), else DEFAULT_K_MAX."""
+    return 1 if _pick_place(task) else DEFAULT_K_MAX
+
+
 def resolve(cfg: InverseModelConfig, task: str) -> tuple[int, str]:
     rope = _pick_place(task)
-    k = cfg.k_max if cfg.k_max is not None else DEFAULT_K_MAX
+    k = cfg.k_max if cfg.k_max is not None else default_k_max(task)
     target = cfg.target if cfg.target != "auto" else ("first" if rope else "sum")
     if k < 1:
         raise ValueError(f"k_max must be at least 1, got {k}")

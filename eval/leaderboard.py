@@ -229,10 +229,11 @@ def servo_pairs(rec: dict) -> int | None:
 
 
 def servo_cell(r: dict) -> str:
-    """The servo column: 'learned' for the current default pairs, else the pair range it was trained on."""
-    from eval.inverse_model import DEFAULT_K_MAX
+    """The servo column: 'learned' for the task's current default pairs, else the pair range it was
+    trained on."""
+    from eval.inverse_model import default_k_max
     ks = r.get("servo_pairs_k_max") or []
-    if r["servo"] != "learned" or ks == [DEFAULT_K_MAX] or not ks:
+    if r["servo"] != "learned" or not ks or ks == [default_k_max(r["task"])]:
         return r["servo"]
     return f"learned (pairs k ≤ {max(ks)})"
 
@@ -415,8 +416,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
     lines.append("Success and SPL in %, mean [95% bootstrap CI: seeds resampled, then episodes jointly across seeds]; "
                  "steps = mean decision steps of successful episodes; plan ms = median planning time per decision, "
                  "plan ms/ep = mean planning time per episode; train s = mean training wall time of the "
-                 "representation per seed; code = evaluation commit(s). Servo 'learned (pairs k ≤ 4)': an inverse "
-                 "model trained on frame pairs up to 4 steps apart, the default before consecutive frames "
+                 "representation per seed; code = evaluation commit(s). Servo 'learned (pairs k ≤ K)': an inverse "
+                 "model trained on frame pairs up to K steps apart, other than the task's current default "
                  "(docs/EVAL.md, 'Inverse model'): such a row is due for a re-run with the current servo.")
     for task in sorted({r["task"] for r in rows}):
         for ep_set in ("test", "dev"):

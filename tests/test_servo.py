@@ -12,10 +12,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FOLLOW = ROOT / "leaderboard" / "dev" / "servo_follow"
 
 
-@pytest.mark.parametrize("task,target", [("pointmaze-medium", "sum"), ("pointmass-open", "sum"), ("rope", "first")])
-def test_the_default_pairs_are_consecutive_frames(task, target):
-    assert DEFAULT_K_MAX == 1
-    assert resolve(InverseModelConfig(), task) == (1, target)
+@pytest.mark.parametrize("task,k,target", [("pointmaze-medium", 2, "sum"), ("pointmass-open", 2, "sum"),
+                                           ("rope", 1, "first")])
+def test_the_default_pairs_are_one_or_two_frames_apart(task, k, target):
+    """Navigation: k ≤ 2 (k ≤ 4 pressed into walls, k = 1 followed far waypoints worse); the rope's
+    pick-and-place model reads one move per pair."""
+    assert DEFAULT_K_MAX == 2
+    assert resolve(InverseModelConfig(), task) == (k, target)
     assert resolve(InverseModelConfig(k_max=4), task) == (4, target)  # still an option
     with pytest.raises(ValueError, match="k_max must be at least 1"):
         resolve(InverseModelConfig(k_max=0), task)
@@ -30,11 +33,13 @@ def _report(path: Path, **kw) -> Path:
 def test_a_model_trained_under_another_default_is_named(tmp_path):
     cfg = InverseModelConfig()
     old = _report(tmp_path / "old" / "inverse_model.pt", k_max=4)
-    assert stale_reason(old, cfg, "pointmaze-medium") == "k_max 4 (now 1)"
+    assert stale_reason(old, cfg, "pointmaze-medium") == "k_max 4 (now 2)"
     assert stale_reason(old, InverseModelConfig(k_max=4), "pointmaze-medium") is None  # asked for explicitly
-    assert stale_reason(_report(tmp_path / "new" / "inverse_model.pt"), cfg, "pointmaze-medium") is None
+    assert stale_reason(_report(tmp_path / "new" / "inverse_model.pt", k_max=2), cfg, "pointmaze-medium") is None
+    assert stale_reason(_report(tmp_path / "one" / "inverse_model.pt"), cfg, "pointmaze-medium") == "k_max 1 (now 2)"
+    assert stale_reason(_report(tmp_path / "rope" / "inverse_model.pt", target="first", arch="heatmap"), cfg, "rope") is None
     mean = _report(tmp_path / "mean" / "inverse_model.pt", k_max=4, target="mean")
-    assert stale_reason(mean, cfg, "pointmass-open") == "k_max 4 (now 1), target mean (now sum)"
+    assert stale_reason(mean, cfg, "pointmass-open") == "k_max 4 (now 2), target mean (now sum)"
     assert stale_reason(tmp_path / "none" / "inverse_model.pt", cfg, "pointmass-open") is None  # no report: trusted
 
 
@@ -46,17 +51,19 @@ def open_ds(tmp_path_factory):
                                 out=tmp_path_factory.mktemp("servo") / "open", progress=False))
 
 
-def test_the_default_pairs_label_each_frame_with_its_own_action(open_ds):
-    """k = 1 and the 'sum' target: the label of (x_t, x_t+1) is a_t itself (clipped to the bounds), the
-    action the image pair shows the effect of."""
+def test_the_default_pairs_label_a_frame_pair_with_the_summed_actions_between(open_ds):
+    """k ≤ 2 and the 'sum' target: the label of (x_t, x_t+k) is clip(a_t + … + a_t+k−1), the command
+    that covers the pair's displacement in one step."""
     import numpy as np
 
     from eval.inverse_model import PairSampler
     k, target = resolve(InverseModelConfig(), open_ds.task)
     s = PairSampler(open_ds, "train", k, target, seed=0, low=-np.ones(2), high=np.ones(2))
-    i, j, y = s.sample(500)
-    assert (j - i == 1).all()
-    np.testing.assert_allclose(y, np.clip(np.asarray(open_ds.actions)[i], -1, 1), atol=1e-6)
+    i, j, y = s.sample(2000)
+    assert set(np.unique(j - i)) == {1, 2}
+    a = np.asarray(open_ds.actions, np.float64)
+    want = np.clip(np.stack([a[i:j].sum(0) for i, j in zip(i, j)]), -1, 1)
+    np.testing.assert_allclose(y, want, atol=1e-6)
 
 
 def test_the_servo_follow_table_rebuilds_from_its_records(load_bench):
@@ -72,7 +79,7 @@ def _follow(task: str, k: int) -> dict:
 @pytest.mark.parametrize("task", ["pointmaze-medium", "pointmaze-large"])
 def test_consecutive_pairs_let_the_servo_follow_the_oracle_plan_through_a_maze(task):
     """The committed dev evidence behind the default: with pairs up to 4 steps apart the servo pressed
-    into walls (whole OGBench tasks failed); with consecutive frames it follows the plan."""
+    into walls (whole OGBench tasks failed); with pairs up to 2 apart it follows the plan."""
     new, old = _follow(task, DEFAULT_K_MAX), _follow(task, 4)
     assert new["episodes"] == old["episodes"] == 100 and new["episode_set"] == "dev"
     assert new["success"] >= 0.95 and new["success"] - old["success"] >= 0.2
@@ -91,10 +98,13 @@ def test_the_leaderboard_names_a_row_made_with_the_old_servo():
     (records before the field: the point mass's old default k ≤ 4, the rope's 1)."""
     from eval.leaderboard import servo_cell, servo_pairs
     old = {"task": "pointmass-cmaze", "servo": "learned"}
-    new = {**old, "servo_pairs_k_max": 1}
-    assert (servo_pairs(old), servo_pairs(new)) == (4, 1)
+    new = {**old, "servo_pairs_k_max": 2}
+    assert (servo_pairs(old), servo_pairs(new)) == (4, 2)
     assert servo_pairs({"task": "rope", "servo": "learned"}) == 1
     assert servo_pairs({"task": "pointmass-cmaze", "servo": "oracle"}) is None
-    assert servo_cell({"servo": "learned", "servo_pairs_k_max": [4]}) == "learned (pairs k ≤ 4)"
-    assert servo_cell({"servo": "learned", "servo_pairs_k_max": [1]}) == "learned"
-    assert servo_cell({"servo": "oracle", "servo_pairs_k_max": []}) == "oracle"
+    maze = {"task": "pointmaze-medium", "servo": "learned"}
+    assert servo_cell({**maze, "servo_pairs_k_max": [4]}) == "learned (pairs k ≤ 4)"
+    assert servo_cell({**maze, "servo_pairs_k_max": [1]}) == "learned (pairs k ≤ 1)"
+    assert servo_cell({**maze, "servo_pairs_k_max": [2]}) == "learned"
+    assert servo_cell({"task": "rope", "servo": "learned", "servo_pairs_k_max": [1]}) == "learned"
+    assert servo_cell({**maze, "servo": "oracle", "servo_pairs_k_max": []}) == "oracle"
