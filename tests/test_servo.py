@@ -1,5 +1,5 @@
 """The learned servo's training pairs (eval/inverse_model.py) and the evidence for them
-(bench/servo_follow.py, leaderboard/dev/servo_follow/): consecutive frames by default, a run's model
+(bench/servo_follow.py, leaderboard/dev/servo_follow/): pairs 1 or 2 frames apart by default, a run's model
 trained under another default is named and trained again, and the committed dev figures say why."""
 import json
 from pathlib import Path
@@ -77,7 +77,7 @@ def _follow(task: str, k: int) -> dict:
 
 
 @pytest.mark.parametrize("task", ["pointmaze-medium", "pointmaze-large"])
-def test_consecutive_pairs_let_the_servo_follow_the_oracle_plan_through_a_maze(task):
+def test_the_default_pairs_let_the_servo_follow_the_oracle_plan_through_a_maze(task):
     """The committed dev evidence behind the default: with pairs up to 4 steps apart the servo pressed
     into walls (whole OGBench tasks failed); with pairs up to 2 apart it follows the plan."""
     new, old = _follow(task, DEFAULT_K_MAX), _follow(task, 4)
@@ -88,7 +88,7 @@ def test_consecutive_pairs_let_the_servo_follow_the_oracle_plan_through_a_maze(t
 
 
 @pytest.mark.parametrize("task", ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms"])
-def test_consecutive_pairs_cost_the_rooms_nothing(task):
+def test_the_default_pairs_cost_the_rooms_nothing(task):
     new, old = _follow(task, DEFAULT_K_MAX), _follow(task, 4)
     assert new["success"] >= old["success"] - 0.02 and new["success"] >= 0.97
 
