@@ -61,7 +61,9 @@ def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path):
 
 
 def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
-    tables = sorted((ROOT / "leaderboard" / "dev").glob("*.md"))
+    import sim
+    # the settings tables are named by their task (servo_follow.md is bench/servo_follow.py's, tested there)
+    tables = sorted(p for p in (ROOT / "leaderboard" / "dev").glob("*.md") if p.stem in sim.task_ids())
     assert tables, "no committed dev table"
     for md in tables:
         text, rows = knobs.table(md.stem, n_boot=2000)

@@ -586,7 +586,9 @@ def test_cleanup_removes_the_wall_crossing_edges_the_agent_gets_stuck_on(cmaze_d
     assert info["wall_crossing_before"] == n_false and info["episodes"] == 60
     assert info["wall_crossing_after"] <= 0.1 * n_false < info["edges_removed"]  # measured: 40 → 1 (129 removed)
     assert clean["success"] >= plain["success"] + 0.1, (plain["success"], clean["success"], info)  # 0.80 → 1.00
-    assert clean["protocol_hash"] != plain["protocol_hash"] and clean["ablation"] == "cleanup"
+    # its row is named by the clean-up and the settings of it that differ from the defaults
+    assert clean["protocol_hash"] != plain["protocol_hash"]
+    assert clean["ablation"] == "cleanup-cleanup_episodes=60-cleanup_failures=1"
     assert clean["records"][0]["protocol"]["cleanup_failures"] == 1 and "cleanup" not in plain["protocol"]
 
 

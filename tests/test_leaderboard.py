@@ -35,6 +35,7 @@ def _records(task, method, servo, seed, success, rng, frames=20000, ablation="de
                     "episode_set": "test", "episodes_version": 1, "graph": "local-metric", "n_nodes": 18000,
                     "data_frames": frames, "code": {"train": "t0", "eval": "abc1234"}, "code_version": "abc1234",
                     "variant": {"reward": "binary"}, "train_seconds": 60.0 + seed,
+                    "servo_pairs_k_max": 2 if servo == "learned" else None,
                     "success": bool(s), "spl": float(s) * 0.8, "steps": 20 if s else 100,
                     "final_distance": 0.03 if s else 0.2, "improvement": 0.9 if s else 0.1,
                     "plan_ms": {"mean": float(np.mean(plan))}, "localise_ms": {"mean": 0.3}, "plan_ms_all": plan})
