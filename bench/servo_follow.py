@@ -74,7 +74,8 @@ def follow(task: str, frames: int, seed: int, k: int, episodes: int | None = Non
                      "steps": int(r["steps"]), "budget": int(ep.budget), "path_length": float(r["path_length"]),
                      "stuck_detections": int(r["stuck_detections"])})
     env.close()
-    report = json.loads(inv.with_suffix(".json").read_text())
+    from eval.inverse_model import read_report
+    report = read_report(inv) or {}
     succ = [r["success"] for r in recs]
     groups = sorted({r["group"] for r in recs if r["group"] is not None})
     rec = {"task": task, "frames": frames, "seed": seed, "k_max": k, "episodes": len(recs), "episode_set": "dev",
@@ -123,6 +124,11 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     if not a.table_only:
         import sim
+        unknown = [t for t in a.task if t not in sim.task_ids()]
+        if unknown:
+            raise SystemExit(f"error: unknown task {', '.join(unknown)}; known: {', '.join(sim.task_ids())}")
+        if not a.task:
+            raise SystemExit("error: --task: name at least one task (or --table-only)")
         for task in a.task:
             frames = a.frames or sim.traits(task).grid_frames
             for k in a.k_max:

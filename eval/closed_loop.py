@@ -542,11 +542,9 @@ def agent_key(cfg: ClosedLoopConfig) -> str:
 
 def inverse_pair_range(path: Path) -> int | None:
     """k_max of the inverse model's training pairs, from the report beside it (None without one)."""
-    report = Path(path).with_suffix(".json")
-    try:
-        return int(json.loads(report.read_text())["k_max"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
+    from eval.inverse_model import read_report
+    k = (read_report(path) or {}).get("k_max")
+    return int(k) if isinstance(k, int) else None
 
 
 def file_sha(path: Path) -> str:

@@ -118,16 +118,22 @@ def resolve_arch(cfg: InverseModelConfig, task: str) -> tuple[str, int, int]:
     return arch, int(steps), int(batch)
 
 
+def read_report(path) -> dict | None:
+    """The training report beside an inverse model file (`inverse_model.json`), or None when it is missing
+    or unreadable."""
+    import json
+    try:
+        r = json.loads(Path(path).with_suffix(".json").read_text())
+    except (OSError, ValueError):
+        return None
+    return r if isinstance(r, dict) else None
+
+
 def stale_reason(path, cfg: InverseModelConfig, task: str) -> str | None:
     """Why the inverse model at `path` is not what `cfg` trains today (its pair range, target or
     architecture differ, read from the report beside it), or None when it is (or has no report)."""
-    report = Path(path).with_suffix(".json")
-    if not report.exists():
-        return None
-    import json
-    try:
-        r = json.loads(report.read_text())
-    except (OSError, ValueError):
+    r = read_report(path)
+    if r is None:
         return None
     k, target = resolve(cfg, task)
     arch = resolve_arch(cfg, task)[0]

@@ -108,3 +108,16 @@ def test_the_leaderboard_names_a_row_made_with_the_old_servo():
     assert servo_cell({**maze, "servo_pairs_k_max": [2]}) == "learned"
     assert servo_cell({"task": "rope", "servo": "learned", "servo_pairs_k_max": [1]}) == "learned"
     assert servo_cell({**maze, "servo": "oracle", "servo_pairs_k_max": []}) == "oracle"
+
+
+def test_the_servo_bench_names_a_wrong_task_and_the_records_tolerate_a_missing_report(load_bench, tmp_path):
+    from eval.closed_loop import inverse_pair_range
+    bench = load_bench("servo_follow", "servo_follow_bench")
+    with pytest.raises(SystemExit, match="unknown task nope"):
+        bench.main(["--task", "nope"])
+    with pytest.raises(SystemExit, match="name at least one task"):
+        bench.main([])
+    assert inverse_pair_range(tmp_path / "none.pt") is None
+    (tmp_path / "bad.json").write_text("{not json")
+    assert inverse_pair_range(tmp_path / "bad.pt") is None
+    assert inverse_pair_range(_report(tmp_path / "ok" / "inverse_model.pt", k_max=2)) == 2
