@@ -30,35 +30,22 @@ if __package__ in (None, ""):  # run as a script: import the repo's packages, no
 import csv
 import io
 import json
-import re
 import time
-from collections import defaultdict
 from dataclasses import asdict, dataclass
 from typing import Literal
 
 import numpy as np
 
+from eval.aggregate import (COMPARE, COMPARE_WITH, ROW_METRICS, aggregate, aggregate_row, comparisons,  # noqa: F401
+                            load_results, row_ablation, row_key, servo_pairs)
 from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl,
                          compact_records, write_jsonl_gz)
+from eval import summary
+from eval.methods import GRID_METHODS
+from eval.tables import (fmt_ci, fmt_plain, has_improvement, labels, method_sort_key, row_label,  # noqa: F401
+                         servo_cell)
 
 RECORDS = ROOT / "leaderboard" / "records"  # the committed per-episode records the tables are built from
-from eval.methods import GRID_METHODS
-from eval.scoring import bootstrap_ci, episode_metric
-
-ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
-               "localise_ms")
-# display order: these representations first (the rest alphabetically after them), then reference planners
-REP_ORDER = ("plan2vec", "local-metric", "vae", "crl", "hilp", "qrl")
-PLANNER_ORDER = ("greedy", "interp")
-REFERENCE_ORDER = ("dijkstra", "gt-greedy", "oracle", "random")
-
-
-def method_sort_key(method: str) -> tuple:
-    rep, _, planner = method.rpartition("/")
-    if not rep:
-        return (2, REFERENCE_ORDER.index(method) if method in REFERENCE_ORDER else 99, "", method)
-    known = REP_ORDER.index(rep) if rep in REP_ORDER else len(REP_ORDER)
-    return (0 if rep in REP_ORDER else 1, known, rep, PLANNER_ORDER.index(planner) if planner in PLANNER_ORDER else 9)
 
 ESCAPE_OFF = "escape-off"  # the grid's tag of a default job evaluated again without the stuck escape
 CLEANUP = "cleanup"  # ... and again after the graph clean-up
@@ -165,178 +152,6 @@ class NoRecords(SystemExit):
     """No result records were found: nothing to build (the existing tables are left untouched)."""
 
 
-def row_ablation(rec: dict) -> str:
-    """The record's ablation label with its non-default closed-loop settings (`--min-separation 1.5`,
-    `--dijkstra-weight hops`, ...) appended: one default row per (task, data-set size, method, servo), and a
-    setting variant is an ablation row named by its setting (records written before the label carried the
-    settings get them here)."""
-    from eval.closed_loop import setting_diffs
-    label = rec.get("ablation", "default")
-    planner = ((rec.get("identity") or {}).get("planner") or {}).get("settings") or {}
-    have = label.split("-")
-    missing = [f"{k}={v}" for k, v in sorted(setting_diffs(rec.get("agent") or {}, planner).items())
-               if f"{k}={v}" not in have]
-    if not missing:
-        return label
-    return "-".join(([] if label == "default" else [label]) + missing)
-
-
-def row_key(rec: dict) -> tuple:
-    """What makes two results one row (differing only in seed): read from the record's identity, and the
-    data-set size (a method at 100k and at 1M frames is two rows)."""
-    ident = rec.get("identity") or {}
-    rep = ident.get("representation") or {}
-    return (rec["task"], rec["method"], rec["servo"], row_ablation(rec), rep.get("config_hash"),
-            json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
-            rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"),
-            rec.get("data_frames"))
-
-
-def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
-    """{row key: {seed: records}} from every result JSONL under `results` (its records' identities; file
-    names are not read). Files without an identity (older versions) are skipped with a warning."""
-    rows: dict[tuple, dict[int, list[dict]]] = defaultdict(dict)
-    where: dict[tuple, Path] = {}
-    files = sorted(list(Path(results).glob("*/*.jsonl")) + list(Path(results).glob("*/*.jsonl.gz")))
-    for p in files:
-        recs = read_jsonl(p)
-        if not recs:
-            continue
-        r0 = recs[0]
-        if "identity" not in r0 or "result_key" not in r0:
-            print(f"[leaderboard] warning: {p} has no result identity (written by an older version); skipped")
-            continue
-        if any(r.get("result_key") != r0["result_key"] for r in recs):
-            raise ValueError(f"{p}: records of different results in one file")
-        key = row_key(r0)
-        seed = int(r0["seed"])
-        if seed in rows[key]:
-            raise ValueError(f"{p}: seed {seed} of row {key[:4]} also in {where[key + (seed,)]}")
-        rows[key][seed] = recs
-        where[key + (seed,)] = p
-    return rows
-
-
-def servo_pairs(rec: dict) -> int | None:
-    """k_max of the training pairs of a learned-servo record's inverse model. Records written before the
-    field carry the default of their time: 4 for the point mass, 1 for the rope's pick-and-place model."""
-    if rec.get("servo") != "learned":
-        return None
-    if rec.get("servo_pairs_k_max") is not None:
-        return int(rec["servo_pairs_k_max"])
-    import sim
-    return 1 if sim.traits(rec["task"]).inverse_model == "heatmap" else 4
-
-
-def servo_cell(r: dict) -> str:
-    """The servo column: 'learned' for the task's current default pairs, else the pair range it was
-    trained on."""
-    from eval.inverse_model import default_k_max
-    ks = r.get("servo_pairs_k_max") or []
-    if r["servo"] != "learned" or not ks or ks == [default_k_max(r["task"])]:
-        return r["servo"]
-    return f"learned (pairs k ≤ {max(ks)})"
-
-
-def _sorted_set(values) -> list:
-    return sorted({v for v in values if v is not None}, key=str)
-
-
-def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
-    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set, _frames = key
-    seeds = sorted(by_seed)
-    allrecs = [r for s in seeds for r in by_seed[s]]
-    r0 = allrecs[0]
-    row = {"task": task, "method": method, "representation": r0.get("representation"),
-           "planner": r0.get("planner"), "servo": servo, "ablation": ablation,
-           "representation_config_hash": cfg_hash, "planner_settings": json.loads(planner_settings),
-           "protocol_hash": proto, "protocol": r0.get("protocol"), "episode_set": ep_set,
-           "episodes_fingerprint": ep_fp, "agent_key": r0.get("agent_key"), "agent": r0.get("agent"),
-           "seeds": seeds, "n_seeds": len(seeds), "episodes_per_seed": sorted({len(by_seed[s]) for s in seeds}),
-           "data_frames": _sorted_set(r.get("data_frames") for r in allrecs),
-           "graph": _sorted_set(r.get("graph") for r in allrecs),
-           "n_nodes": _sorted_set(r.get("n_nodes") for r in allrecs),
-           "code_version": _sorted_set((r.get("code") or {}).get("eval") or r.get("code_version") for r in allrecs),
-           "code_train": _sorted_set((r.get("code") or {}).get("train") for r in allrecs),
-           "seeds_of_parts": {str(s): by_seed[s][0].get("seeds") for s in seeds},
-           "threads": {str(s): by_seed[s][0].get("threads") for s in seeds},
-           "train_seconds": {str(s): by_seed[s][0].get("train_seconds") for s in seeds},
-           "episodes_version": _sorted_set(r.get("episodes_version") for r in allrecs),
-           "variant": r0.get("variant", {}),
-           "servo_pairs_k_max": _sorted_set(servo_pairs(r) for r in allrecs)}
-    for m in ROW_METRICS:
-        groups = [{r["episode"]: episode_metric(r, m) for r in by_seed[s]} for s in seeds]
-        mean, lo, hi = bootstrap_ci(groups, n_boot=n_boot, seed=boot_seed)
-        row[m] = {"mean": mean, "lo": lo, "hi": hi}
-        row[m]["per_seed"] = [float(np.nanmean(list(g.values()))) if np.isfinite(list(g.values())).any()
-                              else float("nan") for g in groups]
-    # median over (seed, episode) of each episode's median decision time (committed records keep the
-    # per-episode summary, not every decision's time)
-    med = np.array([(r.get("plan_ms") or {}).get("median", np.nan) for r in allrecs], dtype=np.float64)
-    med = med[np.isfinite(med)]
-    row["plan_ms_median_per_decision"] = float(np.median(med)) if med.size else float("nan")
-    ts = [v for v in row["train_seconds"].values() if v is not None]
-    row["train_seconds_mean"] = float(np.mean(ts)) if ts else float("nan")
-    return row
-
-
-def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
-    rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in load_results(results).items()]
-    rows.sort(key=lambda r: (r["task"], r["episode_set"] != "test", r["ablation"] != "default", r["ablation"],
-                             r["servo"], method_sort_key(r["method"]), min(r["data_frames"] or [0]),
-                             r["protocol_hash"] or ""))
-    return rows
-
-
-# ---------------------------------------------------------------------------------------------
-# paired comparisons: does plan2vec's planning game beat each other representation on the same episodes?
-COMPARE = "plan2vec/greedy"
-COMPARE_WITH = ("hilp/greedy", "crl/greedy", "qrl/greedy", "vae/greedy", "local-metric/greedy", "dijkstra")
-
-
-def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method: str = COMPARE,
-                others: tuple[str, ...] = COMPARE_WITH, servo: str = "learned") -> list[dict]:
-    """Per task: `a_method` − each of `others` in success and SPL (points), paired by seed and episode.
-
-    Only rows of one protocol, episode set (test), servo and default settings are paired, on the seeds
-    both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
-    bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
-    by_key = load_results(results)
-    # a method with several rows (other representation configs) is compared row by row, never pooled
-    groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
-    for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
-        task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames = key
-        if sv == servo and abl == "default" and ep_set == "test":
-            groups[(task, proto, fp, frames)][method].append((str(cfg_hash), by_seed))
-    out = []
-    pairs = [(g, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
-             for ca, A in methods.get(a_method, []) for b in others for cb, B in methods.get(b, [])]
-    for (task, proto, fp, frames), ca, A, b, cb, B in pairs:
-        several_a = len(groups[(task, proto, fp, frames)][a_method]) > 1
-        several_b = len(groups[(task, proto, fp, frames)][b]) > 1
-        seeds = sorted(set(A) & set(B))
-        if not seeds:
-            continue
-        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else ""),
-               "b": b + (f" (config {cb[:8]})" if several_b else ""), "servo": servo, "seeds": seeds,
-               "protocol_hash": proto, "data_frames": frames}
-        for m in ("success", "spl"):
-            diffs = []
-            for sd in seeds:
-                ea = {r["episode"]: episode_metric(r, m) for r in A[sd]}
-                eb = {r["episode"]: episode_metric(r, m) for r in B[sd]}
-                diffs.append({e: 100 * (ea[e] - eb[e]) for e in ea if e in eb})
-            mean, lo, hi = bootstrap_ci(diffs, n_boot=n_boot, seed=boot_seed)
-            row[m] = {"mean": mean, "lo": lo, "hi": hi}
-            if m == "success":
-                diffs_success = diffs
-        lo, hi = row["success"]["lo"], row["success"]["hi"]
-        same = all(v == 0 for d in diffs_success for v in d.values())
-        row["verdict"] = "ahead" if lo > 0 else ("behind" if hi < 0 else ("tie" if same else "not resolved"))
-        out.append(row)
-    return out
-
-
 def comparisons_markdown(comps: list[dict], meta: dict) -> str:
     lines = [f"<!-- generated by `python eval/leaderboard.py` from {meta['results']} -->", "",
              f"{COMPARE} minus each other method, learned servo, test episodes, in points: mean [95 % bootstrap "
@@ -355,62 +170,6 @@ def comparisons_markdown(comps: list[dict], meta: dict) -> str:
     return "\n".join(lines)
 
 
-# ---------------------------------------------------------------------------------------------
-def _fmt(v: dict, digits: int = 2, pct: bool = False) -> str:
-    if not np.isfinite(v["mean"]):
-        return "–"
-    k = 100 if pct else 1
-    d = 0 if pct else digits
-    return f"{v['mean'] * k:.{d}f} [{v['lo'] * k:.{d}f}, {v['hi'] * k:.{d}f}]"
-
-
-def _fmt_plain(x: float, digits: int) -> str:
-    return f"{x:.{digits}f}" if np.isfinite(x) else "–"
-
-
-def _has_improvement(task: str) -> bool:
-    """Show the normalised improvement for manipulation tasks (their partial progress matters)."""
-    import sim
-    try:
-        return sim.traits(task).family == "manipulation"
-    except sim.UnknownTaskError:
-        return True
-
-
-def _differing(rows: list[dict], field: str) -> list[str]:
-    """The keys of the dict `field` whose values differ among `rows`."""
-    vals = [q.get(field) or {} for q in rows]
-    keys = sorted({k for v in vals for k in v})
-    return [k for k in keys if len({json.dumps(v.get(k), sort_keys=True) for v in vals}) > 1]
-
-
-def row_label(r: dict, rs: list[dict]) -> str:
-    """A row's label among the rows `rs` of its table: the method, plus the data-set size where the method
-    appears at several, the agent settings that differ where under several protocols (the protocol hash
-    when no agent setting differs, e.g. another success radius), the planner settings that differ, and
-    the representation config hash where with several configs."""
-    same = [q for q in rs if (q["method"], q["servo"], q.get("ablation")) == (r["method"], r["servo"], r.get("ablation"))]
-    label = r["method"]
-    if len({tuple(q.get("data_frames") or ()) for q in same}) > 1:
-        label += f" ({','.join(map(str, r.get('data_frames') or ()))} frames)"
-    def settings(field: str, keys: list[str]) -> str:
-        d = r.get(field) or {}
-        return " (" + ", ".join(f"{k}={d.get(k)}" for k in keys) + ")"
-
-    if len({q.get("protocol_hash") for q in same}) > 1:  # named by the agent settings that differ, if any
-        diff = _differing(same, "agent")
-        label += settings("agent", diff) if diff else f" (protocol {str(r.get('protocol_hash'))[:8]})"
-    if len({json.dumps(q.get("planner_settings") or {}, sort_keys=True) for q in same}) > 1:
-        label += settings("planner_settings", _differing(same, "planner_settings"))
-    if len({q.get("representation_config_hash") for q in same}) > 1:
-        label += f" (config {str(r.get('representation_config_hash'))[:8]})"
-    return label
-
-
-def _labels(rs: list[dict]) -> dict[int, str]:
-    return {i: row_label(r, rs) for i, r in enumerate(rs)}
-
-
 def markdown(rows: list[dict], meta: dict) -> str:
     lines = [f"<!-- generated by `python eval/leaderboard.py` from {meta['results']} -->", ""]
     lines.append("Success and SPL in %, mean [95% bootstrap CI: seeds resampled, then episodes jointly across seeds]; "
@@ -425,22 +184,22 @@ def markdown(rows: list[dict], meta: dict) -> str:
                 rs = [r for r in rows if r["task"] == task and r["episode_set"] == ep_set and sel(r)]
                 if not rs:
                     continue
-                imp = _has_improvement(task)
+                imp = has_improvement(task)
                 lines += ["", f"### {task}{'' if ep_set == 'test' else ' (dev episodes)'}{part}", ""]
                 head = ["method", "servo"] + (["ablation"] if part else []) + ["success %", "SPL %", "steps",
                         "final dist"] + (["improvement %"] if imp else []) + ["plan ms", "plan ms/ep", "train s",
                                                                              "seeds", "frames", "code"]
                 lines.append("| " + " | ".join(head) + " |")
                 lines.append("|" + "---|" * len(head))
-                labels = _labels(rs)
+                names = labels(rs)
                 for i, r in enumerate(rs):
-                    cells = [labels[i], servo_cell(r)] + ([r["ablation"]] if part else []) + [
-                        _fmt(r["success"], pct=True), _fmt(r["spl"], pct=True),
-                        _fmt_plain(r["steps_success"]["mean"], 1), _fmt_plain(r["final_distance"]["mean"], 3)]
+                    cells = [names[i], servo_cell(r)] + ([r["ablation"]] if part else []) + [
+                        fmt_ci(r["success"], pct=True), fmt_ci(r["spl"], pct=True),
+                        fmt_plain(r["steps_success"]["mean"], 1), fmt_plain(r["final_distance"]["mean"], 3)]
                     if imp:
-                        cells.append(_fmt(r["improvement"], pct=True))
-                    cells += [_fmt_plain(r["plan_ms_median_per_decision"], 3),
-                              _fmt_plain(r["plan_ms_episode"]["mean"], 1), _fmt_plain(r["train_seconds_mean"], 0),
+                        cells.append(fmt_ci(r["improvement"], pct=True))
+                    cells += [fmt_plain(r["plan_ms_median_per_decision"], 3),
+                              fmt_plain(r["plan_ms_episode"]["mean"], 1), fmt_plain(r["train_seconds_mean"], 0),
                               ",".join(map(str, r["seeds"])), ",".join(map(str, r["data_frames"])),
                               ",".join(r["code_version"])]
                     lines.append("| " + " | ".join(cells) + " |")
@@ -569,8 +328,15 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
     comps = comparisons(results, n_boot, boot_seed)
     atomic_write_json(out / "leaderboard.json", {"meta": meta, "rows": rows, "comparisons": comps})
     atomic_write_text(out / "comparisons.md", comparisons_markdown(comps, meta))
+    atomic_write_text(out / "summary.md", summary.markdown(rows, comps, meta))
     plots(rows, out)
     return rows
+
+
+def readme_block(out: Path) -> str:
+    """README.md's generated block from the leaderboard folder `out` (its leaderboard.json)."""
+    js = json.loads((Path(out) / "leaderboard.json").read_text())
+    return summary.readme_block(js["rows"], js["comparisons"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -842,6 +608,9 @@ def main(argv=None) -> list[dict]:
         record_timings(Path(cfg.out) / "run_timings.json", timings, time.time() - t0, cfg)
         keep()
     rows = build(cfg.results, cfg.out, cfg.n_boot, cfg.boot_seed)
+    if Path(cfg.out).resolve() == (ROOT / "leaderboard").resolve() and (ROOT / "README.md").is_file():
+        if summary.write_readme(ROOT / "README.md", readme_block(cfg.out)):  # the committed tables: README's block too
+            print("README.md: its leaderboard summary block was rewritten")
     if cfg.html is not None:
         from eval.webpage import build_site
         print(f"web page -> {build_site(cfg.results, cfg.out, cfg.html, rows=rows)}")

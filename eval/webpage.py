@@ -31,8 +31,11 @@ from dataclasses import dataclass
 from urllib.parse import quote
 
 from collect import atomic
+from eval.aggregate import load_results
+from eval import summary
+from eval.common import ROOT
+from eval.tables import fmt_ci, fmt_plain, has_improvement, method_sort_key, row_label, task_sort_key
 
-PLOTS = ("success.png", "success_vs_time.png")  # copied from the leaderboard folder when present
 # per-episode fields the browser shows (columns of data.js; floats rounded to 4 decimals)
 EPISODE_FIELDS = ("episode", "success", "spl", "steps", "budget", "decisions", "path_length", "optimal",
                   "start_distance", "final_distance", "min_distance", "improvement", "stuck_detections",
@@ -81,8 +84,7 @@ def why(rec: dict) -> str:
 
 
 def _label(r: dict, rs: list[dict]) -> str:
-    """The leaderboard's row label (eval.leaderboard.row_label)."""
-    from eval.leaderboard import row_label
+    """The leaderboard's row label (eval.tables.row_label)."""
     return row_label(r, rs)
 
 
@@ -132,20 +134,19 @@ def _columns(ablations: bool, improvement: bool) -> list[Column]:
 
 def row_cells(r: dict, label: str) -> dict[str, tuple[str, float | str | None]]:
     """{column id: (text, sort value)}: the text exactly as leaderboard.md writes it."""
-    from eval.leaderboard import _fmt, _fmt_plain
     nan = float("nan")
     pm = _finite(r.get("plan_ms_median_per_decision"))
     ts = _finite(r.get("train_seconds_mean"))
     return {
         "method": (label, label), "servo": (r["servo"], r["servo"]), "ablation": (r.get("ablation", ""),) * 2,
-        "success": (_fmt(_metric(r, "success"), pct=True), _finite(_metric(r, "success")["mean"])),
-        "spl": (_fmt(_metric(r, "spl"), pct=True), _finite(_metric(r, "spl")["mean"])),
-        "steps": (_fmt_plain(_metric(r, "steps_success")["mean"], 1), _finite(_metric(r, "steps_success")["mean"])),
-        "final_distance": (_fmt_plain(_metric(r, "final_distance")["mean"], 3), _finite(_metric(r, "final_distance")["mean"])),
-        "improvement": (_fmt(_metric(r, "improvement"), pct=True), _finite(_metric(r, "improvement")["mean"])),
-        "plan_ms": (_fmt_plain(pm if pm is not None else nan, 3), pm),
-        "plan_ms_episode": (_fmt_plain(_metric(r, "plan_ms_episode")["mean"], 1), _finite(_metric(r, "plan_ms_episode")["mean"])),
-        "train_s": (_fmt_plain(ts if ts is not None else nan, 0), ts),
+        "success": (fmt_ci(_metric(r, "success"), pct=True), _finite(_metric(r, "success")["mean"])),
+        "spl": (fmt_ci(_metric(r, "spl"), pct=True), _finite(_metric(r, "spl")["mean"])),
+        "steps": (fmt_plain(_metric(r, "steps_success")["mean"], 1), _finite(_metric(r, "steps_success")["mean"])),
+        "final_distance": (fmt_plain(_metric(r, "final_distance")["mean"], 3), _finite(_metric(r, "final_distance")["mean"])),
+        "improvement": (fmt_ci(_metric(r, "improvement"), pct=True), _finite(_metric(r, "improvement")["mean"])),
+        "plan_ms": (fmt_plain(pm if pm is not None else nan, 3), pm),
+        "plan_ms_episode": (fmt_plain(_metric(r, "plan_ms_episode")["mean"], 1), _finite(_metric(r, "plan_ms_episode")["mean"])),
+        "train_s": (fmt_plain(ts if ts is not None else nan, 0), ts),
         "seeds": (",".join(map(str, r.get("seeds", []))), len(r.get("seeds", []))),
         "frames": (",".join(map(str, r.get("data_frames", []))),) * 2,
         "code": (",".join(r.get("code_version", [])),) * 2,
@@ -153,9 +154,8 @@ def row_cells(r: dict, label: str) -> dict[str, tuple[str, float | str | None]]:
 
 
 def _has_improvement(task: str) -> bool:
-    from eval.leaderboard import _has_improvement as has
     try:
-        return has(task)
+        return has_improvement(task)
     except Exception:  # a task this checkout does not know: show it
         return True
 
@@ -196,8 +196,7 @@ def _episodes(recs: list[dict], gif_of) -> dict:
 
 def _site_data(rows: list[dict], by_row_records: dict, gif_of, meta: dict) -> tuple[dict, list[list]]:
     """data.js's object, and per task the rows' indices grouped into tables [(title, ablations, [i])]."""
-    from eval.leaderboard import _fmt
-    tasks = sorted({r["task"] for r in rows})
+    tasks = sorted({r["task"] for r in rows}, key=task_sort_key)
     data_rows, groups = [], {}
     for task in tasks:
         tg = []
@@ -221,8 +220,8 @@ def _site_data(rows: list[dict], by_row_records: dict, gif_of, meta: dict) -> tu
                           "n": len(recs), "episodes": _episodes(recs, gif_of)})
         data_rows.append({"i": i, "task": r["task"], "label": label, "servo": r["servo"],
                           "ablation": r.get("ablation", "default"), "episode_set": r.get("episode_set", "test"),
-                          "success_fmt": _fmt(_metric(r, "success"), pct=True),
-                          "spl_fmt": _fmt(_metric(r, "spl"), pct=True), "row_seeds": r.get("seeds", []),
+                          "success_fmt": fmt_ci(_metric(r, "success"), pct=True),
+                          "spl_fmt": fmt_ci(_metric(r, "spl"), pct=True), "row_seeds": r.get("seeds", []),
                           "seeds": seeds})
     data = {"meta": meta, "tasks": [{"task": t, "id": _slug(t)} for t in tasks], "rows": data_rows,
             "episode_fields": list(EPISODE_FIELDS)}
@@ -238,7 +237,86 @@ def _run_label(d: dict, seed: int) -> str:
     return " · ".join(parts) + f" · seed {seed}"
 
 
-def _page(rows: list[dict], data: dict, groups: dict, plots: list[str], meta: dict) -> str:
+def _summary_html(tiers: list) -> list[str]:
+    """The summary's matrices (eval.summary.tiers), the same cell texts as leaderboard/summary.md: each
+    cell links to its task's section; the yardsticks sit in a tbody of their own (sorting leaves them)."""
+    e = html.escape
+    out = ['<section id="summary"><h2>Summary</h2>',
+           '<p class="meta-line">Success % on the test episodes with the learned servo (the end-to-end number) and '
+           'the default settings, mean [95% interval]. <strong>Bold</strong>: the best row that learns from the '
+           f'images, per column; {e(summary.STALE)}: its servo is due for a re-run. Click a header to sort, a cell '
+           'to open its task.</p>']
+    for t in tiers:
+        out.append(f'<h3>{e(t.title)}</h3>')
+        for kind, body, yard in (("success", t.rows, t.yardsticks), ("verdicts", t.verdicts, [])):
+            if not body:
+                continue
+            if kind == "verdicts":
+                out.append('<p class="meta-line">plan2vec/greedy − each baseline on the same episodes (success '
+                           'points [95% interval], paired by seed and episode):</p>')
+            out.append(f'<table class="board summary" data-group="{e(kind)}-{e(t.tier)}"><thead><tr>'
+                       f'<th scope="col" data-col="method" data-type="text" aria-sort="none" tabindex="0">'
+                       f'{"method" if kind == "success" else "vs"}</th>')
+            for j, c in enumerate(t.columns):
+                out.append(f'<th scope="col" data-col="c{j}" data-type="num" aria-sort="none" tabindex="0">'
+                           f'{e(c.head)}</th>')
+            out.append('</tr></thead>')
+            for part, items in (("main", body), ("yardsticks", yard)):
+                if not items:
+                    continue
+                out.append(f'<tbody class="{part}">')
+                if part == "yardsticks":
+                    out.append(f'<tr class="divider"><th colspan="{len(t.columns) + 1}">yardsticks</th></tr>')
+                for k, (m, cells) in enumerate(items):
+                    name = summary.YARDSTICK_NAMES.get(m, m) if part == "yardsticks" else m
+                    tds = [f'<td data-col="method" data-v="{e(name)}">{e(name)}</td>']
+                    for j, (c, col) in enumerate(zip(cells, t.columns)):
+                        if c is None:
+                            tds.append(f'<td data-col="c{j}" data-v="">–</td>')
+                            continue
+                        text = f'<a href="#{_slug(col.task)}">{e(c.text)}</a>'
+                        tds.append(f'<td data-col="c{j}" data-v="{_attr(c.mean)}">'
+                                   + (f'<strong>{text}</strong>' if c.bold else text) + '</td>')
+                    out.append(f'<tr data-row="{k}">' + "".join(tds) + '</tr>')
+                out.append('</tbody>')
+            out.append('</table>')
+    out.append('</section>')
+    return out
+
+
+def best_learned(tiers: list) -> dict[str, str]:
+    """{task: the method of its first column's best (bold) row}: whose rollout the task's section shows."""
+    best = {}
+    for t in tiers:
+        for j, c in enumerate(t.columns):
+            if c.task in best:
+                continue
+            for m, cells in t.rows:
+                if cells[j] is not None and cells[j].bold:
+                    best[c.task] = m
+                    break
+    return best
+
+
+def _showcase(d_rows: list[dict], task: str, method: str | None) -> tuple[str | None, str]:
+    """(GIF path, caption) of the first recorded rollout of `method`'s default learned-servo test row."""
+    if method is None:
+        return None, "no learned row on this task yet"
+    for d in d_rows:
+        if (d["task"], d["label"], d["servo"], d["ablation"], d["episode_set"]) == (task, method, "learned",
+                                                                                     "default", "test"):
+            for s in d["seeds"]:
+                E = s["episodes"]
+                for ep, gif, ok in zip(E["episode"], E["gif"], E["success"]):
+                    if gif:
+                        return gif, (f"{method}, learned servo, seed {s['seed']}, episode {ep} "
+                                     f"({'success' if ok else 'failed'}): current image | waypoint | goal")
+    return None, (f"no rollout GIF of {method} in these records (committed records keep none; "
+                  "`python eval/closed_loop.py` records the first --gifs episodes of each result)")
+
+
+def _page(rows: list[dict], data: dict, groups: dict, meta: dict, tiers: list, layouts: dict,
+          task_plots: dict) -> str:
     e = html.escape
     out = ['<!DOCTYPE html>', '<html lang="en">', '<head>', '<meta charset="utf-8">',
            '<meta name="viewport" content="width=device-width, initial-scale=1">',
@@ -251,20 +329,25 @@ def _page(rows: list[dict], data: dict, groups: dict, plots: list[str], meta: di
            'plan ms = median planning time per decision; plan ms/ep = mean planning time per episode; '
            'train s = mean training wall time per seed. Click a column header to sort (again to reverse); '
            'click a row to open its episodes below.</p>',
-           '<nav><a href="#plots">plots</a>' + "".join(
+           '<nav><a href="#summary">summary</a>' + "".join(
                f' <a href="#{t["id"]}">{e(t["task"])}</a>' for t in data["tasks"]) + '</nav></header>', '<main>']
-    out.append('<section id="plots"><h2>Plots</h2>')
-    if plots:
-        out.append('<div class="plots">' + "".join(
-            f'<figure><a href="assets/{p}"><img src="assets/{p}" alt="{e(p)}"></a><figcaption>{e(p)}</figcaption></figure>'
-            for p in plots) + '</div>')
-    else:
-        out.append('<p>No plots were found in the leaderboard folder.</p>')
-    out.append('</section>')
+    out += _summary_html(tiers)
+    best = best_learned(tiers)
     for t in data["tasks"]:
         task, tid = t["task"], t["id"]
         imp = _has_improvement(task)
         out.append(f'<section class="task" id="{tid}" data-task="{e(task)}"><h2>{e(task)}</h2>')
+        gif, caption = _showcase(data["rows"], task, best.get(task))
+        out.append('<div class="task-head">')
+        if task in layouts:
+            out.append(f'<figure class="layout"><img src="{layouts[task]}" alt="{e(task)} layout">'
+                       '<figcaption>what a method sees: the first frame of an episode</figcaption></figure>')
+        out.append('<figure class="showcase">' + (f'<img class="best-gif" src="{gif}" alt="rollout GIF">' if gif else '')
+                   + f'<figcaption>{e(caption)}</figcaption></figure>')
+        if task in task_plots:
+            out.append(f'<figure class="task-plot"><img src="{task_plots[task]}" alt="{e(task)}: success and SPL">'
+                       '<figcaption>default rows on the test episodes, both servos, 95% intervals</figcaption></figure>')
+        out.append('</div>')
         for title, abl, idx in groups[task]:
             cols = _columns(abl, imp)
             if title:
@@ -300,50 +383,49 @@ def _page(rows: list[dict], data: dict, groups: dict, plots: list[str], meta: di
 
 
 # ---------------------------------------------------------------------------------------------
-def spl_plot(rows: list[dict], path: Path) -> Path | None:
-    """SPL with intervals per task × method, one panel per servo (the success plot's layout)."""
+def task_plot(rows: list[dict], task: str, path: Path) -> Path | None:
+    """One task's default test rows: success and SPL with intervals, one bar per (method, servo), methods
+    top to bottom in the leaderboard's order; sized for the page's width."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from eval.leaderboard import method_sort_key
-    main = [r for r in rows if r.get("ablation", "default") == "default" and r.get("episode_set", "test") == "test"
-            and _finite(_metric(r, "spl")["mean"]) is not None]
+    main = [r for r in rows if r["task"] == task and r.get("ablation", "default") == "default"
+            and r.get("episode_set", "test") == "test"]
     if not main:
         return None
-    tasks = sorted({r["task"] for r in main})
+    several = len({tuple(r.get("data_frames") or ()) for r in main}) > 1
+    name = lambda r: r["method"] + (f" ({summary.frames_label((r.get('data_frames') or [None])[0])})" if several else "")
+    methods = sorted({name(r) for r in main}, key=lambda n: (method_sort_key(n.split(" ")[0]), n))
     servos = sorted({r["servo"] for r in main})
-    methods = sorted({r["method"] for r in main}, key=method_sort_key)
-    palette = list(plt.cm.tab10.colors) + list(plt.cm.Dark2.colors) + list(plt.cm.Set1.colors)
-    colours = {m: palette[i % len(palette)] for i, m in enumerate(methods)}
-    fig, axes = plt.subplots(len(servos), 1, figsize=(max(6, 3.2 * len(tasks)), 2.8 * len(servos)), squeeze=False)
-    width = 0.8 / len(methods)
-    for ax, servo in zip(axes[:, 0], servos):
-        for j, m in enumerate(methods):
-            xs, ys, err = [], [], [[], []]
-            for i, t in enumerate(tasks):
-                r = next((r for r in main if r["task"] == t and r["method"] == m and r["servo"] == servo), None)
-                if r is None:
+    colours = {"learned": "#2f6db5", "oracle": "#e08a2c"}
+    h = 0.8 / len(servos)
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 0.9 + 0.32 * len(methods)), sharey=True)
+    for ax, metric, title in zip(axes, ("success", "spl"), ("success %", "SPL %")):
+        for k, sv in enumerate(servos):
+            ys, xs, err = [], [], [[], []]
+            for i, m in enumerate(methods):
+                r = next((r for r in main if name(r) == m and r["servo"] == sv), None)
+                v = _metric(r, metric) if r is not None else None
+                if v is None or _finite(v["mean"]) is None:
                     continue
-                s = _metric(r, "spl")
-                xs.append(i + (j - len(methods) / 2 + 0.5) * width)
-                ys.append(100 * s["mean"])
-                err[0].append(max(0.0, 100 * (s["mean"] - s["lo"])))
-                err[1].append(max(0.0, 100 * (s["hi"] - s["mean"])))
+                ys.append(i + (k - (len(servos) - 1) / 2) * h)
+                xs.append(100 * v["mean"])
+                err[0].append(max(0.0, 100 * (v["mean"] - v["lo"])))
+                err[1].append(max(0.0, 100 * (v["hi"] - v["mean"])))
             if xs:
-                ax.bar(xs, ys, width, yerr=err, capsize=2, label=m, color=colours[m])
-        ax.set_xticks(range(len(tasks)), tasks, fontsize=8)
-        ax.set_ylabel("SPL %")
-        ax.set_ylim(0, 105)
-        ax.set_title(f"{servo} servo (95% bootstrap CI over seeds × episodes)", fontsize=9)
-    h, lab = [], []
-    for ax in axes[:, 0]:
-        for hh, ll in zip(*ax.get_legend_handles_labels()):
-            if ll not in lab:
-                h.append(hh); lab.append(ll)
-    fig.tight_layout(rect=(0, 0, 1, 0.93))
-    fig.legend(h, lab, fontsize=8, ncol=max(1, len(lab)), loc="upper center", frameon=False)
-    return atomic.save_figure(fig, path, dpi=80)
+                ax.barh(ys, xs, h, xerr=err, capsize=2, color=colours.get(sv, "#777"), label=f"{sv} servo")
+        ax.set_xlim(0, 105)
+        ax.set_title(title, fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(methods)), methods, fontsize=8)
+    axes[0].invert_yaxis()
+    axes[1].legend(fontsize=7, loc="lower right")
+    fig.suptitle(task, fontsize=10)
+    fig.tight_layout()
+    out = atomic.save_figure(fig, path, dpi=80)
+    plt.close(fig)
+    return out
 
 
 def _write_if_changed(path: Path, data: bytes) -> None:
@@ -351,16 +433,19 @@ def _write_if_changed(path: Path, data: bytes) -> None:
         atomic.write_bytes(path, data)
 
 
+LAYOUTS = ROOT / "docs" / "img" / "tasks"  # sim/frames.py's rendered first frame of each task
+
+
 def write_site(rows: list[dict], by_row_records: dict | None, out_dir: Path, gifs_from: Path | None = None,
-               plots_from: Path | None = None, meta: dict | None = None, spl: bool = True) -> Path:
+               meta: dict | None = None, comps: list[dict] | None = None, layouts_from: Path | None = LAYOUTS) -> Path:
     """Write the site into `out_dir`; returns out_dir/index.html.
 
     rows: the leaderboard's aggregated rows (eval.leaderboard.build / leaderboard.json's "rows");
-    by_row_records: eval.leaderboard.load_results(results) ({row key: {seed: records}}), for the episode
+    by_row_records: eval.aggregate.load_results(results) ({row key: {seed: records}}), for the episode
     browser (None: tables only); gifs_from: the results root whose <task>/gifs/<file stem>--ep<k>.gif are
     copied into out_dir/gifs/ (GIFs in out_dir/gifs/ that no record refers to any more are removed);
-    plots_from: the leaderboard folder whose success.png and success_vs_time.png are copied; spl: also
-    draw assets/spl.png; meta: leaderboard.json's "meta" (shown in the header)."""
+    meta: leaderboard.json's "meta" (shown in the header); comps: its "comparisons" (the summary's verdicts);
+    layouts_from: the folder of <task>.png layout frames (sim/frames.py), copied into assets/tasks/."""
     out_dir = Path(out_dir)
     meta = dict(meta or {})
     files = result_files(gifs_from) if gifs_from is not None else {}
@@ -379,14 +464,14 @@ def write_site(rows: list[dict], by_row_records: dict | None, out_dir: Path, gif
 
     data, groups = _site_data(rows, by_row_records or {}, gif_of, meta)
     assets = out_dir / "assets"
-    plots = []
-    for name in PLOTS:
-        src = Path(plots_from) / name if plots_from is not None else None
+    layouts, task_plots = {}, {}
+    for t in data["tasks"]:
+        src = Path(layouts_from) / f"{t['task']}.png" if layouts_from is not None else None
         if src is not None and src.is_file():
-            _write_if_changed(assets / name, src.read_bytes())
-            plots.append(name)
-    if spl and spl_plot(rows, assets / "spl.png") is not None:
-        plots.append("spl.png")
+            _write_if_changed(assets / "tasks" / src.name, src.read_bytes())
+            layouts[t["task"]] = quote(f"assets/tasks/{src.name}")
+        if task_plot(rows, t["task"], assets / "plots" / f"{t['task']}.png") is not None:
+            task_plots[t["task"]] = quote(f"assets/plots/{t['task']}.png")
     for rel, src in sorted(gifs.items()):
         _write_if_changed(out_dir / rel, src.read_bytes())
     gif_dir = out_dir / "gifs"
@@ -399,25 +484,32 @@ def write_site(rows: list[dict], by_row_records: dict | None, out_dir: Path, gif
     js = json.dumps(data, sort_keys=True, ensure_ascii=True, separators=(",", ":"), allow_nan=False)
     atomic.write_text(assets / "data.js", "// generated by eval/webpage.py from the result records\n"
                       "window.LEADERBOARD = " + js.replace("</", "<\\/") + ";\n")
-    return atomic.write_text(out_dir / "index.html", _page(rows, data, groups, plots, meta))
+    tiers = summary.tiers(rows, comps or [])
+    return atomic.write_text(out_dir / "index.html", _page(rows, data, groups, meta, tiers, layouts, task_plots))
 
 
 def build_site(results: Path, out_lb: Path, html_out: Path, rows: list[dict] | None = None,
                meta: dict | None = None) -> Path:
     """The whole site from the results root and the leaderboard folder (eval/leaderboard.py --html):
-    rows from out_lb/leaderboard.json unless given (build()'s return value), records and GIFs from
-    `results`, plots from out_lb. Returns html_out/index.html."""
-    from eval.leaderboard import load_results
+    rows from out_lb/leaderboard.json unless given (build()'s return value), its meta and comparisons,
+    records and GIFs from `results`. Returns html_out/index.html."""
     lb_json = Path(out_lb) / "leaderboard.json"
-    if rows is None or meta is None:
-        js = json.loads(lb_json.read_text()) if lb_json.exists() else {}
-        rows = js.get("rows", []) if rows is None else rows
-        meta = js.get("meta", {}) if meta is None else meta
+    js = json.loads(lb_json.read_text()) if lb_json.exists() else {}
+    rows = js.get("rows", []) if rows is None else rows
+    meta = js.get("meta", {}) if meta is None else meta
     if not rows:
         raise SystemExit(f"error: no leaderboard rows ({lb_json} missing or empty); build the leaderboard first")
+    html_out = Path(html_out)
+    try:
+        html_out.mkdir(parents=True, exist_ok=True)
+        probe = html_out / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise SystemExit(f"error: cannot write the web page into {html_out}: {e.strerror or e}")
     records = load_results(results) if Path(results).is_dir() else {}
     return write_site(rows, records, html_out, gifs_from=results if Path(results).is_dir() else None,
-                      plots_from=out_lb, meta=meta)
+                      meta=meta, comps=js.get("comparisons", []))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -432,9 +524,16 @@ nav a { color: #8ecbff; margin-right: 12px; text-decoration: none; }
 main { padding: 8px 20px 40px; }
 section { margin-top: 20px; }
 h2 { border-bottom: 2px solid #ccc; padding-bottom: 2px; }
-.plots { display: flex; flex-wrap: wrap; gap: 12px; }
-.plots figure { margin: 0; background: #fff; border: 1px solid #ddd; padding: 6px; }
-.plots img { max-width: 560px; width: 100%; height: auto; }
+.task-head { display: flex; flex-wrap: wrap; gap: 12px; align-items: flex-start; margin-bottom: 10px; }
+.task-head figure { margin: 0; background: #fff; border: 1px solid #ddd; padding: 6px; }
+.task-head .layout img, .task-head .best-gif { width: 192px; height: auto; image-rendering: pixelated; }
+.task-head .showcase figcaption { max-width: 32ch; }
+.task-head .task-plot img { max-width: 720px; width: 100%; height: auto; }
+.meta-line { font-size: 12px; color: #444; max-width: 120ch; }
+table.summary td a { color: inherit; text-decoration: none; }
+table.summary td a:hover { text-decoration: underline; }
+table.summary tbody.yardsticks td { color: #555; }
+table.summary tr.divider th { background: #f6f6f6; font-weight: normal; font-style: italic; text-align: left; cursor: default; }
 figcaption { font-size: 12px; color: #555; }
 table.board { border-collapse: collapse; background: #fff; font-size: 13px; margin-bottom: 10px; }
 table.board th, table.board td { border: 1px solid #ddd; padding: 3px 7px; text-align: right; white-space: nowrap; }
@@ -492,7 +591,7 @@ APP_JS = r"""// eval/webpage.py: sortable tables and the episode browser (plain 
     });
     items.forEach(function (x) { tbody.appendChild(x.tr); });
   }
-  Array.prototype.forEach.call(document.querySelectorAll("table.board th"), function (th) {
+  Array.prototype.forEach.call(document.querySelectorAll("table.board thead th"), function (th) {
     th.addEventListener("click", function () { sortBy(th); });
     th.addEventListener("keydown", function (ev) {
       if (ev.key === "Enter" || ev.key === " ") { ev.preventDefault(); sortBy(th); }
@@ -602,7 +701,7 @@ APP_JS = r"""// eval/webpage.py: sortable tables and the episode browser (plain 
   Array.prototype.forEach.call(document.querySelectorAll(".browser"), setup);
 
   // a click on a table row opens that row's first seed in the task's browser
-  Array.prototype.forEach.call(document.querySelectorAll("table.board tbody tr"), function (tr) {
+  Array.prototype.forEach.call(document.querySelectorAll("table.board:not(.summary) tbody tr"), function (tr) {
     tr.addEventListener("click", function () {
       var box = tr.closest("section").querySelector(".browser");
       Array.prototype.forEach.call(document.querySelectorAll("tr.picked"), function (t) { t.classList.remove("picked"); });

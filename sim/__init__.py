@@ -7,10 +7,10 @@ import os
 # headless rendering (Mesa EGL) unless the user chose; must precede the first `import mujoco`
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sim.registry import (MANIPULATION, NAVIGATION, TaskTraits, UnknownTaskError, make, register, task_ids, task_info,
-                          traits, unregister)
+from sim.registry import (MANIPULATION, NAVIGATION, TIER_ORDER, TaskTraits, UnknownTaskError, make, register, task_ids,
+                          task_info, traits, unregister)
 
-__all__ = ["MANIPULATION", "NAVIGATION", "TaskTraits", "UnknownTaskError", "make", "register", "task_ids",
+__all__ = ["MANIPULATION", "NAVIGATION", "TIER_ORDER", "TaskTraits", "UnknownTaskError", "make", "register", "task_ids",
            "task_info", "traits", "unregister"]
 
 try:  # gymnasium ids plan2vec/<task>-v1 for every task (sim/gym_env.py); sim itself works without gymnasium

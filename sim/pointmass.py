@@ -286,4 +286,4 @@ class PointMassEnv(Env):
 for _layout, _desc in (("open", "open square arena"), ("cmaze", "C-maze: one wall from the left edge through the centre"),
                        ("ring", "central block: paths go round it"), ("fourrooms", "four rooms joined by narrow doorways")):
     register(f"pointmass-{_layout}", (lambda l: (lambda **kw: PointMassEnv(l, **kw)))(_layout), _desc,
-             tags=("pointmass", "dm_control"), traits=NAVIGATION)
+             tags=("pointmass", "dm_control"), traits=NAVIGATION, tier="rooms")

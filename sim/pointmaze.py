@@ -376,4 +376,4 @@ _DESCRIPTIONS = {"medium": "OGBench pointmaze-medium layout (8x8 cells, walls in
 
 for _maze in MAZES:
     register(f"pointmaze-{_maze}", (lambda m: (lambda **kw: PointMazeEnv(m, **kw)))(_maze), _DESCRIPTIONS[_maze],
-             tags=("pointmaze", "ogbench", "dm_control"), traits=POINTMAZE)
+             tags=("pointmaze", "ogbench", "dm_control"), traits=POINTMAZE, tier="mazes")

@@ -50,6 +50,10 @@ MANIPULATION = TaskTraits(family="manipulation", collect_policy="rope-pick-place
                           mirror_symmetric=True, grid_frames=5000)  # a rope frame costs ~0.3 s to make
 
 
+# The benchmark's tiers in the order tables show them (../BENCHMARK.md, "Tiers"): the mazes are the headline
+TIER_ORDER = ("mazes", "rooms", "rope")
+
+
 @dataclass(frozen=True)
 class TaskInfo:
     task_id: str
@@ -57,6 +61,8 @@ class TaskInfo:
     description: str
     tags: tuple[str, ...] = field(default_factory=tuple)
     traits: TaskTraits = NAVIGATION
+    tier: str = ""
+    """the tier the task belongs to (one of TIER_ORDER; '' for a task outside the benchmark's tiers)"""
 
 
 _REGISTRY: dict[str, TaskInfo] = {}
@@ -64,14 +70,17 @@ _loaded = False
 
 
 def register(task_id: str, factory: Callable[..., Any], description: str, tags=(),
-             traits: TaskTraits | None = None) -> None:
-    """Register `factory(**kwargs) -> Env` under `task_id`; `traits` say how the pipeline treats it."""
+             traits: TaskTraits | None = None, tier: str = "") -> None:
+    """Register `factory(**kwargs) -> Env` under `task_id`; `traits` say how the pipeline treats it, `tier`
+    where the tables show it (one of TIER_ORDER, or '' for a task of your own)."""
     if task_id in _REGISTRY and _REGISTRY[task_id].factory is not factory:
         raise ValueError(f"task id {task_id!r} is registered twice")
     if traits is None:
         raise ValueError(f"task {task_id!r}: register it with traits (sim.registry.NAVIGATION, MANIPULATION "
                          "or a TaskTraits of its own)")
-    _REGISTRY[task_id] = TaskInfo(task_id, factory, description, tuple(tags), traits)
+    if tier and tier not in TIER_ORDER:
+        raise ValueError(f"task {task_id!r}: unknown tier {tier!r}; known tiers: {', '.join(TIER_ORDER)}")
+    _REGISTRY[task_id] = TaskInfo(task_id, factory, description, tuple(tags), traits, tier)
 
 
 def unregister(task_id: str) -> None:
@@ -100,6 +109,16 @@ def _load_all() -> None:
 def task_ids() -> list[str]:
     _load_all()
     return sorted(_REGISTRY)
+
+
+def task_order(task_id: str) -> tuple[int, int]:
+    """Where tables show a task: by tier (TIER_ORDER; tasks without one after them), then in the order the
+    task modules register them (the rooms open → four rooms, the mazes medium → giant); unknown ids last."""
+    _load_all()
+    if task_id not in _REGISTRY:
+        return (len(TIER_ORDER) + 1, 0)
+    tier = _REGISTRY[task_id].tier
+    return (TIER_ORDER.index(tier) if tier in TIER_ORDER else len(TIER_ORDER), list(_REGISTRY).index(task_id))
 
 
 def task_info(task_id: str) -> TaskInfo:

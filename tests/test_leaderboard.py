@@ -304,9 +304,27 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
     files = list(RECORDS.glob("*/*.jsonl.gz"))
     assert files, f"no committed records under {RECORDS}"
     build(RECORDS, tmp_path, n_boot=2000, boot_seed=0)
-    for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "comparisons.md"):
+    for f in ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "comparisons.md", "summary.md"):
         assert (tmp_path / f).read_bytes() == (ROOT / "leaderboard" / f).read_bytes(), \
             f"leaderboard/{f} differs from a rebuild: run `python eval/leaderboard.py` and commit it"
+    # README's generated block, byte for byte; the summary leads with the headline tier
+    from eval import summary
+    assert summary.readme_block_of((ROOT / "README.md").read_text()) == lb.readme_block(tmp_path), \
+        "README.md's leaderboard summary block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
+    text = (tmp_path / "summary.md").read_text()
+    assert text.index("## Mazes") < text.index("## Rooms") < text.index("## Rope")
+
+
+def test_the_readme_block_is_replaced_between_its_markers_only(tmp_path):
+    from eval import summary
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{summary.START}\nold numbers\n{summary.END}\nafter\n")
+    assert summary.write_readme(readme, f"{summary.START}\nnew\n{summary.END}")
+    assert readme.read_text() == f"intro\n{summary.START}\nnew\n{summary.END}\nafter\n"
+    assert not summary.write_readme(readme, f"{summary.START}\nnew\n{summary.END}")  # unchanged: not rewritten
+    readme.write_text("no markers\n")
+    with pytest.raises(ValueError, match=r"README.md: needs exactly one '<!-- leaderboard-summary:start -->'"):
+        summary.write_readme(readme, "x")
 
 
 def test_commit_records_compresses_deterministically_and_refuses_dirty_code(tmp_path):
@@ -419,3 +437,14 @@ def test_the_committed_leaderboard_has_one_default_row_per_method_servo_and_size
         assert k not in seen, f"two default rows for {k}"
         seen[k] = r
     assert seen
+
+
+def test_the_readme_is_short_and_quotes_no_measured_percentage_outside_its_generated_block():
+    """Numbers live in generated files: README.md links them, and its one generated block holds the summary."""
+    import re
+    from eval import summary
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 120, "README.md is over 120 lines"
+    outside = summary.replace_block(text, "")
+    hits = re.findall(r"[^\n]*\d\s?%[^\n]*", outside)
+    assert not hits, f"README.md quotes measured percentages outside its generated block: {hits}"

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from eval.common import write_jsonl
-from eval.leaderboard import _fmt, build
+from eval.leaderboard import build
+from eval.tables import fmt_ci
 from eval import webpage
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +56,8 @@ def _records(task, method, servo, seed, outcomes, ablation="default"):
                     "min_distance": fd if ok else fd - 0.05, "improvement": 0.95 if ok else 0.5,
                     "invalid": o == "i", "stuck_detections": 3 if o == "k" else 0, "waypoint_changes": 7 + i,
                     "goal_waypoints": 4 if ok else 0, "plan_ms": {"mean": 0.02}, "localise_ms": {"mean": 0.3},
-                    "plan_ms_episode": 0.5, "plan_ms_all": [0.01, 0.02, 0.03]})
+                    "plan_ms_episode": 0.5, "plan_ms_all": [0.01, 0.02, 0.03],
+                    "servo_pairs_k_max": 2 if servo == "learned" else None})  # the current default servo
     return out
 
 
@@ -89,8 +91,8 @@ def test_site_files_are_local_small_and_deterministic(site, tmp_path):
     root, index = site
     out = root / "site"
     assert index == out / "index.html"
-    for f in ("assets/app.js", "assets/style.css", "assets/data.js", "assets/success.png",
-              "assets/success_vs_time.png", "assets/spl.png"):
+    for f in ("assets/app.js", "assets/style.css", "assets/data.js", f"assets/plots/{TASK}.png",
+              "assets/plots/pointmass-ring.png", f"assets/tasks/{TASK}.png"):
         assert (out / f).is_file(), f
     gifs = sorted(p.name for p in (out / "gifs" / TASK).glob("*.gif"))
     assert len(gifs) == 3 and all(g.endswith(("--ep0.gif", "--ep3.gif")) for g in gifs)
@@ -113,6 +115,47 @@ def test_site_files_are_local_small_and_deterministic(site, tmp_path):
     stale.write_bytes(b"GIF89a")
     webpage.build_site(root / "results", root / "lb", tmp_path / "again")
     assert not stale.exists()
+
+
+def _first_md_table(path: Path) -> list[list[str]]:
+    """The body cells of the first markdown table in `path` (bold marks dropped, the yardstick divider skipped)."""
+    rows, inside = [], False
+    for line in path.read_text().splitlines():
+        if line.startswith("|"):
+            if inside and not line.startswith("|---"):
+                cells = [c.strip().replace("**", "") for c in line.strip().strip("|").split("|")]
+                if cells[0] != "*yardsticks*":
+                    rows.append(cells)
+            inside = True
+        elif inside:
+            break
+    return rows
+
+
+def test_the_summary_sets_the_yardsticks_apart_and_bolds_the_best_learned_row(site):
+    root, _ = site
+    text = (root / "lb" / "summary.md").read_text()
+    head = next(line for line in text.splitlines() if line.startswith("| method |"))
+    assert head == "| method | pointmass-open · 20k |"  # the ring has no learned-servo row
+    table = _first_md_table(root / "lb" / "summary.md")
+    rows = {(r["method"], r["servo"], r["ablation"]): r for r in json.loads((root / "lb" / "leaderboard.json").read_text())["rows"]
+            if r["task"] == TASK}
+    assert table[0] == ["plan2vec/greedy", fmt_ci(rows[("plan2vec/greedy", "learned", "default")]["success"], pct=True)]
+    assert table[0][1].startswith("90 [")  # seeds 0, 1: 4/5 and 5/5
+    assert table[1][:2] == ["dijkstra", "100 [100, 100]"] and "**100 [100, 100]**" in text  # the best learned row
+    assert table[2][0] == "random walk" and "| random walk | 10 [" in text  # a yardstick is never bold
+
+
+def test_an_unwritable_page_folder_is_one_error_line(site, tmp_path):
+    root, _ = site
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "leaderboard.py"), "--results", str(root / "results"),
+                        "--out", str(tmp_path / "lb"), "--html", str(blocker / "site"), "--n-boot", "50"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0
+    assert r.stderr.strip().splitlines()[-1].startswith(f"error: cannot write the web page into {blocker / 'site'}")
+    assert "Traceback" not in r.stderr
 
 
 def test_why_an_episode_failed_is_said_plainly():
@@ -161,14 +204,28 @@ def test_page_in_a_headless_browser(site):
             page.on("request", lambda r: remote.append(r.url) if not r.url.startswith(("file:", "data:")) else None)
             page.goto(index.as_uri())
             page.wait_for_load_state("load")
+            # the page leads with the summary: its first table has summary.md's first table's cells
+            first = page.locator("table").first
+            assert "summary" in first.get_attribute("class")
+            shown = [[c.strip() for c in tr.locator("td").all_inner_texts()] for tr in first.locator("tbody tr").all()
+                     if tr.locator("td").count()]
+            assert shown == _first_md_table(root / "lb" / "summary.md")
+            assert shown[0][0] == "plan2vec/greedy" and len(shown) == 3  # two learned rows + the random walk
+            first.locator("th[data-col='c0']").click()  # sortable: by the open room's success, best first
+            assert first.locator("tbody.main td[data-col='method']").all_inner_texts() == ["dijkstra", "plan2vec/greedy"]
+            first.locator("tbody.main a").first.click()  # a cell opens its task
+            assert page.url.endswith(f"#task-{TASK}")
             sec = page.locator(f"section#task-{TASK}")
+            # each task shows its layout and its best learned row's rollout (dijkstra: no GIF recorded)
+            assert sec.locator(".layout img").evaluate("img => img.naturalWidth") > 0
+            assert "no rollout GIF of dijkstra" in sec.locator(".showcase figcaption").inner_text()
             table = sec.locator("table.board").first
             methods = lambda: table.locator("tbody td[data-col='method']").all_inner_texts()
             assert methods() == ["plan2vec/greedy", "dijkstra", "random"]  # the leaderboard's order
             # every row's success cell is leaderboard.json's number, formatted as leaderboard.md does
             for tr in table.locator("tbody tr").all():
                 m = tr.locator("td[data-col='method']").inner_text()
-                want = _fmt(board[(TASK, m, "learned", "default")]["success"], pct=True)
+                want = fmt_ci(board[(TASK, m, "learned", "default")]["success"], pct=True)
                 assert tr.locator("td[data-col='success']").inner_text() == want
             # sort: success descending, then ascending, then by method name
             by_success = [r["method"] for r in sorted(main_rows, key=lambda r: -r["success"]["mean"])]
@@ -186,7 +243,7 @@ def test_page_in_a_headless_browser(site):
             box.locator("select.pick-run").select_option(f"{i}:0")
             box.locator("select.pick-episode").select_option("3")
             row = board[(TASK, "plan2vec/greedy", "learned", "default")]
-            assert box.locator(".row-success").inner_text() == _fmt(row["success"], pct=True)
+            assert box.locator(".row-success").inner_text() == fmt_ci(row["success"], pct=True)
             assert box.locator(".seed-success").inner_text() == "80"
             assert box.locator("dd[data-field='steps / budget']").inner_text() == "100 / 100"
             assert box.locator("dd[data-field='waypoint changes']").inner_text() == "10"

@@ -1,0 +1,181 @@
+"""Aggregation: result records → leaderboard rows and paired comparisons.
+
+Reads records, never file names: every record carries its identity (eval.closed_loop.identity). A row is
+one eval.aggregate.row_key; its seeds are the records' seeds, and results that differ in any part of the
+key never pool. Intervals: the 95 % hierarchical bootstrap of eval.scoring.bootstrap_ci.
+"""
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from eval.common import read_jsonl
+from eval.scoring import bootstrap_ci, episode_metric
+from eval.tables import method_sort_key
+
+ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
+               "localise_ms")
+
+def row_ablation(rec: dict) -> str:
+    """The record's ablation label with its non-default closed-loop settings (`--min-separation 1.5`,
+    `--dijkstra-weight hops`, ...) appended: one default row per (task, data-set size, method, servo), and a
+    setting variant is an ablation row named by its setting (records written before the label carried the
+    settings get them here)."""
+    from eval.closed_loop import setting_diffs
+    label = rec.get("ablation", "default")
+    planner = ((rec.get("identity") or {}).get("planner") or {}).get("settings") or {}
+    have = label.split("-")
+    missing = [f"{k}={v}" for k, v in sorted(setting_diffs(rec.get("agent") or {}, planner).items())
+               if f"{k}={v}" not in have]
+    if not missing:
+        return label
+    return "-".join(([] if label == "default" else [label]) + missing)
+
+
+def row_key(rec: dict) -> tuple:
+    """What makes two results one row (differing only in seed): read from the record's identity, and the
+    data-set size (a method at 100k and at 1M frames is two rows)."""
+    ident = rec.get("identity") or {}
+    rep = ident.get("representation") or {}
+    return (rec["task"], rec["method"], rec["servo"], row_ablation(rec), rep.get("config_hash"),
+            json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
+            rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"),
+            rec.get("data_frames"))
+
+
+def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
+    """{row key: {seed: records}} from every result JSONL under `results` (its records' identities; file
+    names are not read). Files without an identity (older versions) are skipped with a warning."""
+    rows: dict[tuple, dict[int, list[dict]]] = defaultdict(dict)
+    where: dict[tuple, Path] = {}
+    files = sorted(list(Path(results).glob("*/*.jsonl")) + list(Path(results).glob("*/*.jsonl.gz")))
+    for p in files:
+        recs = read_jsonl(p)
+        if not recs:
+            continue
+        r0 = recs[0]
+        if "identity" not in r0 or "result_key" not in r0:
+            print(f"[leaderboard] warning: {p} has no result identity (written by an older version); skipped")
+            continue
+        if any(r.get("result_key") != r0["result_key"] for r in recs):
+            raise ValueError(f"{p}: records of different results in one file")
+        key = row_key(r0)
+        seed = int(r0["seed"])
+        if seed in rows[key]:
+            raise ValueError(f"{p}: seed {seed} of row {key[:4]} also in {where[key + (seed,)]}")
+        rows[key][seed] = recs
+        where[key + (seed,)] = p
+    return rows
+
+
+def servo_pairs(rec: dict) -> int | None:
+    """k_max of the training pairs of a learned-servo record's inverse model. Records written before the
+    field carry the default of their time: 4 for the point mass, 1 for the rope's pick-and-place model."""
+    if rec.get("servo") != "learned":
+        return None
+    if rec.get("servo_pairs_k_max") is not None:
+        return int(rec["servo_pairs_k_max"])
+    import sim
+    return 1 if sim.traits(rec["task"]).inverse_model == "heatmap" else 4
+
+
+def _sorted_set(values) -> list:
+    return sorted({v for v in values if v is not None}, key=str)
+
+
+def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
+    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set, _frames = key
+    seeds = sorted(by_seed)
+    allrecs = [r for s in seeds for r in by_seed[s]]
+    r0 = allrecs[0]
+    row = {"task": task, "method": method, "representation": r0.get("representation"),
+           "planner": r0.get("planner"), "servo": servo, "ablation": ablation,
+           "representation_config_hash": cfg_hash, "planner_settings": json.loads(planner_settings),
+           "protocol_hash": proto, "protocol": r0.get("protocol"), "episode_set": ep_set,
+           "episodes_fingerprint": ep_fp, "agent_key": r0.get("agent_key"), "agent": r0.get("agent"),
+           "seeds": seeds, "n_seeds": len(seeds), "episodes_per_seed": sorted({len(by_seed[s]) for s in seeds}),
+           "data_frames": _sorted_set(r.get("data_frames") for r in allrecs),
+           "graph": _sorted_set(r.get("graph") for r in allrecs),
+           "n_nodes": _sorted_set(r.get("n_nodes") for r in allrecs),
+           "code_version": _sorted_set((r.get("code") or {}).get("eval") or r.get("code_version") for r in allrecs),
+           "code_train": _sorted_set((r.get("code") or {}).get("train") for r in allrecs),
+           "seeds_of_parts": {str(s): by_seed[s][0].get("seeds") for s in seeds},
+           "threads": {str(s): by_seed[s][0].get("threads") for s in seeds},
+           "train_seconds": {str(s): by_seed[s][0].get("train_seconds") for s in seeds},
+           "episodes_version": _sorted_set(r.get("episodes_version") for r in allrecs),
+           "variant": r0.get("variant", {}),
+           "servo_pairs_k_max": _sorted_set(servo_pairs(r) for r in allrecs)}
+    for m in ROW_METRICS:
+        groups = [{r["episode"]: episode_metric(r, m) for r in by_seed[s]} for s in seeds]
+        mean, lo, hi = bootstrap_ci(groups, n_boot=n_boot, seed=boot_seed)
+        row[m] = {"mean": mean, "lo": lo, "hi": hi}
+        row[m]["per_seed"] = [float(np.nanmean(list(g.values()))) if np.isfinite(list(g.values())).any()
+                              else float("nan") for g in groups]
+    # median over (seed, episode) of each episode's median decision time (committed records keep the
+    # per-episode summary, not every decision's time)
+    med = np.array([(r.get("plan_ms") or {}).get("median", np.nan) for r in allrecs], dtype=np.float64)
+    med = med[np.isfinite(med)]
+    row["plan_ms_median_per_decision"] = float(np.median(med)) if med.size else float("nan")
+    ts = [v for v in row["train_seconds"].values() if v is not None]
+    row["train_seconds_mean"] = float(np.mean(ts)) if ts else float("nan")
+    return row
+
+
+def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
+    rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in load_results(results).items()]
+    rows.sort(key=lambda r: (r["task"], r["episode_set"] != "test", r["ablation"] != "default", r["ablation"],
+                             r["servo"], method_sort_key(r["method"]), min(r["data_frames"] or [0]),
+                             r["protocol_hash"] or ""))
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# paired comparisons: does plan2vec's planning game beat each other representation on the same episodes?
+COMPARE = "plan2vec/greedy"
+COMPARE_WITH = ("hilp/greedy", "crl/greedy", "qrl/greedy", "vae/greedy", "local-metric/greedy", "dijkstra")
+
+
+def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method: str = COMPARE,
+                others: tuple[str, ...] = COMPARE_WITH, servo: str = "learned") -> list[dict]:
+    """Per task: `a_method` − each of `others` in success and SPL (points), paired by seed and episode.
+
+    Only rows of one protocol, episode set (test), servo and default settings are paired, on the seeds
+    both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
+    bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
+    by_key = load_results(results)
+    # a method with several rows (other representation configs) is compared row by row, never pooled
+    groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
+    for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
+        task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames = key
+        if sv == servo and abl == "default" and ep_set == "test":
+            groups[(task, proto, fp, frames)][method].append((str(cfg_hash), by_seed))
+    out = []
+    pairs = [(g, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
+             for ca, A in methods.get(a_method, []) for b in others for cb, B in methods.get(b, [])]
+    for (task, proto, fp, frames), ca, A, b, cb, B in pairs:
+        several_a = len(groups[(task, proto, fp, frames)][a_method]) > 1
+        several_b = len(groups[(task, proto, fp, frames)][b]) > 1
+        seeds = sorted(set(A) & set(B))
+        if not seeds:
+            continue
+        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else ""),
+               "b": b + (f" (config {cb[:8]})" if several_b else ""), "servo": servo, "seeds": seeds,
+               "protocol_hash": proto, "data_frames": frames}
+        for m in ("success", "spl"):
+            diffs = []
+            for sd in seeds:
+                ea = {r["episode"]: episode_metric(r, m) for r in A[sd]}
+                eb = {r["episode"]: episode_metric(r, m) for r in B[sd]}
+                diffs.append({e: 100 * (ea[e] - eb[e]) for e in ea if e in eb})
+            mean, lo, hi = bootstrap_ci(diffs, n_boot=n_boot, seed=boot_seed)
+            row[m] = {"mean": mean, "lo": lo, "hi": hi}
+            if m == "success":
+                diffs_success = diffs
+        lo, hi = row["success"]["lo"], row["success"]["hi"]
+        same = all(v == 0 for d in diffs_success for v in d.values())
+        row["verdict"] = "ahead" if lo > 0 else ("behind" if hi < 0 else ("tie" if same else "not resolved"))
+        out.append(row)
+    return out

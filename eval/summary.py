@@ -1,0 +1,246 @@
+"""The leaderboard's answer in one place: per tier, a task × method matrix of success, and the paired verdicts.
+
+`python eval/leaderboard.py` writes it as leaderboard/summary.md and into README.md's marked block
+(between `<!-- leaderboard-summary:start -->` and `<!-- leaderboard-summary:end -->`); eval/webpage.py
+shows the same matrices first. Every cell comes from the aggregated rows (eval.aggregate), so the three
+agree by construction; a test rebuilds summary.md and the README block from the committed records.
+
+What a matrix holds: the test episodes, the learned servo (the end-to-end number) and the default settings;
+one column per (task, data-set size) in tier order (mazes, rooms, rope); the rows that learn from images
+above the line, the yardsticks (oracle planner on the ground-truth graph, greedy on ground-truth positions,
+a random walk) below it. Bold: the best row above the line in its column (every row whose rounded mean
+equals the best; dijkstra counts: it searches the learned graph).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eval.tables import YARDSTICKS, fmt_ci, method_sort_key, servo_cell, task_sort_key
+
+START = "<!-- leaderboard-summary:start -->"
+END = "<!-- leaderboard-summary:end -->"
+TIER_TITLES = {"mazes": "Mazes (the headline tier)", "rooms": "Rooms (the entry tier)", "rope": "Rope"}
+YARDSTICK_NAMES = {"oracle": "oracle (planner on the true state graph)",
+                   "gt-greedy": "gt-greedy (privileged: true positions)", "random": "random walk"}
+STALE = "†"  # a learned-servo row whose inverse model was trained on pairs other than the task's default
+
+
+@dataclass
+class Cell:
+    text: str
+    mean: float | None
+    bold: bool = False
+    stale: bool = False
+
+
+@dataclass
+class Column:
+    task: str
+    frames: int | None
+    seeds: list[int]
+    """the seeds of the column's rows where they all agree, else the most common"""
+
+    @property
+    def head(self) -> str:
+        return f"{self.task} · {frames_label(self.frames)}"
+
+
+@dataclass
+class Tier:
+    tier: str
+    columns: list[Column]
+    rows: list[tuple[str, list[Cell | None]]] = field(default_factory=list)
+    yardsticks: list[tuple[str, list[Cell | None]]] = field(default_factory=list)
+    verdicts: list[tuple[str, list[Cell | None]]] = field(default_factory=list)
+    """(baseline, per column: plan2vec/greedy − baseline in success points, with its verdict)"""
+
+    @property
+    def title(self) -> str:
+        return TIER_TITLES.get(self.tier, self.tier or "Other tasks")
+
+
+def frames_label(n: int | None) -> str:
+    if not n:
+        return "?"
+    for unit, div in (("M", 1_000_000), ("k", 1000)):
+        if n % div == 0 and n >= div:
+            return f"{n // div}{unit}"
+    return str(n)
+
+
+def _tier_of(task: str) -> str:
+    import sim
+    try:
+        return sim.task_info(task).tier
+    except sim.UnknownTaskError:
+        return ""
+
+
+def _default_learned(rows: list[dict]) -> list[dict]:
+    return [r for r in rows if r.get("episode_set", "test") == "test" and r.get("ablation", "default") == "default"
+            and r["servo"] == "learned"]
+
+
+def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
+    """The summary's matrices from the leaderboard's aggregated rows and its paired comparisons."""
+    main = _default_learned(rows)
+    cols_of: dict[tuple, list[dict]] = {}
+    for r in main:
+        cols_of.setdefault((r["task"], (r.get("data_frames") or [None])[0]), []).append(r)
+    keys = sorted(cols_of, key=lambda k: (task_sort_key(k[0]), k[1] or 0))
+    out: list[Tier] = []
+    for key in keys:
+        tier = _tier_of(key[0])
+        if not out or out[-1].tier != tier:
+            out.append(Tier(tier, []))
+        seeds = [tuple(r["seeds"]) for r in cols_of[key]]
+        out[-1].columns.append(Column(key[0], key[1], list(max(set(seeds), key=seeds.count))))
+    for t in out:
+        ckeys = [(c.task, c.frames) for c in t.columns]
+        methods = sorted({r["method"] for k in ckeys for r in cols_of[k]}, key=method_sort_key)
+        grid: dict[str, list[Cell | None]] = {}
+        for m in methods:
+            cells = []
+            for c in t.columns:
+                rs = [r for r in cols_of[(c.task, c.frames)] if r["method"] == m]
+                if not rs:
+                    cells.append(None)
+                    continue
+                r = max(rs, key=lambda q: len(q["seeds"]))  # one default row per column: the test says so
+                mean = r["success"]["mean"]
+                text = fmt_ci(r["success"], pct=True)
+                if list(r["seeds"]) != c.seeds:
+                    text += f" (seed{'s' if len(r['seeds']) > 1 else ''} {','.join(map(str, r['seeds']))})"
+                stale = servo_cell(r) != "learned"
+                cells.append(Cell(text + (STALE if stale else ""), float(mean) if np.isfinite(mean) else None,
+                                  stale=stale))
+            grid[m] = cells
+        learned = [m for m in methods if m not in YARDSTICKS]
+        for j in range(len(t.columns)):
+            vals = [round(100 * grid[m][j].mean) for m in learned if grid[m][j] is not None and grid[m][j].mean is not None]
+            for m in learned:
+                cell = grid[m][j]
+                if vals and cell is not None and cell.mean is not None and round(100 * cell.mean) == max(vals):
+                    cell.bold = True
+        t.rows = [(m, grid[m]) for m in learned]
+        t.yardsticks = [(m, grid[m]) for m in ("oracle", "gt-greedy", "random") if m in grid]
+        baselines = sorted({c["b"] for c in comps if (c["task"], c["data_frames"]) in ckeys}, key=method_sort_key)
+        for b in baselines:
+            cells = []
+            for c in t.columns:
+                v = next((x for x in comps if x["b"] == b and x["task"] == c.task and x["data_frames"] == c.frames), None)
+                if v is None:
+                    cells.append(None)
+                    continue
+                s = v["success"]
+                cells.append(Cell(f"{s['mean']:+.0f} [{s['lo']:+.0f}, {s['hi']:+.0f}] {v['verdict']}",
+                                  float(s["mean"]), bold=v["verdict"] in ("ahead", "behind")))
+            t.verdicts.append((b, cells))
+    return out
+
+
+def _md_cell(c: Cell | None) -> str:
+    if c is None:
+        return "–"
+    return f"**{c.text}**" if c.bold else c.text
+
+
+def _md_table(first: str, t: Tier, body: list[tuple[str, list[Cell | None]]], yard: list) -> list[str]:
+    lines = [f"| {first} | " + " | ".join(c.head for c in t.columns) + " |", "|---" * (len(t.columns) + 1) + "|"]
+    lines += [f"| {m} | " + " | ".join(_md_cell(c) for c in cells) + " |" for m, cells in body]
+    if yard:
+        lines.append("| *yardsticks* |" + " |" * len(t.columns))
+        lines += [f"| {YARDSTICK_NAMES.get(m, m)} | " + " | ".join(_md_cell(c) for c in cells) + " |" for m, cells in yard]
+    return lines
+
+
+def _seeds_line(t: Tier) -> str:
+    parts = [f"{c.head}: {','.join(map(str, c.seeds))}" for c in t.columns]
+    return "Seeds: " + "; ".join(parts) + "."
+
+
+def markdown(rows: list[dict], comps: list[dict], meta: dict) -> str:
+    """leaderboard/summary.md"""
+    out = [f"<!-- generated by `python eval/leaderboard.py` from {meta['results']}; do not edit -->", "",
+           "# Summary", "",
+           "Success % on the test episodes with the learned servo (the end-to-end number) and the default "
+           "settings: mean [95 % bootstrap interval: seeds resampled, then episodes jointly]. **Bold**: the best "
+           "row that learns from the images, per column (dijkstra searches the learned graph); the yardsticks are "
+           f"set apart below. {STALE}: its servo was trained on frame pairs other than the task's current default "
+           "(a re-run is due; docs/EVAL.md, 'Inverse model'). Every row, both servos and the ablations: "
+           "[leaderboard.md](leaderboard.md); the paired differences in full: [comparisons.md](comparisons.md).", ""]
+    for t in tiers(rows, comps):
+        out += [f"## {t.title}", "", *_md_table("method", t, t.rows, t.yardsticks), "", _seeds_line(t), ""]
+        if t.verdicts:
+            out += ["plan2vec/greedy − each baseline on the same episodes (success points [95 % interval], "
+                    "paired by seed and episode; **ahead**/**behind**: the interval excludes 0):", "",
+                    *_md_table("vs", t, t.verdicts, []), ""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def _short_head(c: Column, first_of_tier: str | None) -> str:
+    name = c.task.split("-", 1)[1] if c.task.startswith(("pointmaze-", "pointmass-")) else c.task
+    if name == first_of_tier:
+        return f"{name} {frames_label(c.frames)}"
+    return (f"{first_of_tier}: " if first_of_tier else "") + f"{name} {frames_label(c.frames)}"
+
+
+def readme_block(rows: list[dict], comps: list[dict]) -> str:
+    """README.md's block: one matrix of every tier's means (intervals, seeds and the paired verdicts are in
+    leaderboard/summary.md)."""
+    ts = tiers(rows, comps)
+    cols = [(t, j) for t in ts for j in range(len(t.columns))]
+    heads = [_short_head(t.columns[j], t.tier if j == 0 else None) for t, j in cols]
+
+    def short(c: Cell | None) -> str:
+        if c is None or c.mean is None:
+            return "–"
+        s = f"{100 * c.mean:.0f}" + (STALE if c.stale else "")
+        return f"**{s}**" if c.bold else s
+
+    def line(name: str, part: str) -> str:
+        cells = []
+        for t, j in cols:
+            got = dict(getattr(t, part)).get(name)
+            cells.append(short(got[j]) if got else "–")
+        return f"| {name} | " + " | ".join(cells) + " |"
+
+    learned = sorted({m for t in ts for m, _ in t.rows}, key=method_sort_key)
+    yard = [m for m in ("oracle", "gt-greedy", "random") if any(m in dict(t.yardsticks) for t in ts)]
+    out = [START, "<!-- generated by `python eval/leaderboard.py` from leaderboard/records; do not edit -->", "",
+           "| success % | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+    out += [line(m, "rows") for m in learned]
+    out.append("| *yardsticks* |" + " |" * len(heads))
+    out += [line(m, "yardsticks") for m in yard]
+    out += ["", "Test episodes, learned servo, default settings, mean over seeds; **bold**: the best row that learns "
+            f"from the images, per column; {STALE}: its servo is due for a re-run. Intervals, seeds and the paired "
+            "verdicts: [leaderboard/summary.md](leaderboard/summary.md).", END]
+    return "\n".join(out)
+
+
+def replace_block(text: str, block: str, where: str = "README.md") -> str:
+    """`text` with the marked block replaced by `block` (which carries the markers)."""
+    if text.count(START) != 1 or text.count(END) != 1 or text.index(START) > text.index(END):
+        raise ValueError(f"{where}: needs exactly one '{START}' line followed by one '{END}' line")
+    return text[:text.index(START)] + block + text[text.index(END) + len(END):]
+
+
+def readme_block_of(text: str, where: str = "README.md") -> str:
+    """The marked block of `text`, markers included."""
+    replace_block(text, "", where)  # the same checks
+    return text[text.index(START):text.index(END) + len(END)]
+
+
+def write_readme(readme: Path, block: str) -> bool:
+    """Rewrite README's marked block (atomically); True when it changed."""
+    from eval.common import atomic_write_text
+    readme = Path(readme)
+    text = readme.read_text()
+    new = replace_block(text, block, str(readme))
+    if new == text:
+        return False
+    atomic_write_text(readme, new)
+    return True
