@@ -4,7 +4,8 @@ Episode i of a data set is generated from SeedSequence([seed, i]) alone, and a s
 range of episodes, so the data do not depend on the number of workers or on interruptions:
 re-running the same command after a kill skips the complete shards and writes the rest.
 Backends: `local` (this process, or `--workers` spawned processes) and `ray` (`collect.ray_backend`:
-the same `collect_shard` as Ray tasks on a cluster); both write the same bytes.
+Ray tasks on a cluster); both run the same `collect.shard_worker.collect_shard`, so both write the same
+bytes.
 """
 from __future__ import annotations
 
@@ -21,14 +22,13 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
-
-from collect.dataset import (FORMAT_VERSION, atomic_write_text, clean_temporaries, read_meta, shard_info,
-                             shard_name, write_shard)
+from collect.dataset import FORMAT_VERSION, atomic_write_text, clean_temporaries, read_meta, shard_info, shard_name
+from collect.errors import CollectError
 from collect.policies import settings_for
+# re-exported: the shard worker used to live here (tests/test_rope.py patches core._ENV_CACHE, reads episode_seeds)
+from collect.shard_worker import _ENV_CACHE, collect_shard, episode_seeds  # noqa: F401
 
 COLLECTOR_VERSION = "1"
-MAX_ATTEMPTS = 20  # an episode that blows up is redrawn (new attempt seed) at most this often
 
 
 @dataclass
@@ -62,10 +62,6 @@ class CollectConfig:
     (RAY_ADDRESS or the latest `ray start` on this machine) or start one"""
 
 
-class CollectError(ValueError):
-    """Bad collection arguments or an output folder that holds different data."""
-
-
 def _versions() -> dict:
     out = {"python": platform.python_version()}
     for pkg in ("numpy", "mujoco", "dm-control", "pybullet", "torch", "plan2vec-bench"):
@@ -74,66 +70,6 @@ def _versions() -> dict:
         except metadata.PackageNotFoundError:
             pass
     return out
-
-
-def episode_seeds(seed: int, episode: int, attempt: int = 0) -> tuple[int, int]:
-    """(env seed, policy seed) of an episode attempt, from the master seed only."""
-    ss = np.random.SeedSequence([seed, episode, attempt])
-    a, b = ss.generate_state(2)
-    return int(a), int(b)
-
-
-_ENV_CACHE: dict = {}
-
-
-def _env(task: str, image_size: int):
-    key = (task, image_size)
-    if key not in _ENV_CACHE:  # one simulator + renderer per process, reused across shards
-        import sim
-        _ENV_CACHE[key] = sim.make(task, image_size=image_size)
-    return _ENV_CACHE[key]
-
-
-def rollout(env, policy_factory, seed: int, episode: int, length: int):
-    """One valid episode: (images, states, actions, env seed, invalid attempts)."""
-    for attempt in range(MAX_ATTEMPTS):
-        env_seed, pol_seed = episode_seeds(seed, episode, attempt)
-        obs, info = env.reset(seed=env_seed)
-        policy = policy_factory(env, np.random.default_rng(pol_seed))
-        policy.reset(obs, info)
-        imgs, states, acts = [obs], [info["state"]], []
-        ok = True
-        for _ in range(length - 1):
-            a = np.asarray(policy.act(obs, info), dtype=np.float64)
-            obs, _, terminated, _, info = env.step(a)
-            if terminated or info.get("invalid", False):
-                ok = False
-                break
-            acts.append(a)
-            imgs.append(obs)
-            states.append(info["state"])
-        if ok:
-            acts.append(np.full(env.action_dim, np.nan))
-            return np.stack(imgs).astype(np.uint8, copy=False), np.stack(states), np.stack(acts), env_seed, attempt
-    raise RuntimeError(f"{env.task_id}: episode {episode} blew up {MAX_ATTEMPTS} times in a row")
-
-
-def collect_shard(root: str, task: str, image_size: int, seed: int, shard: int, episodes: list[int],
-                  length: int) -> tuple[int, int, int]:
-    """Generate and atomically write one shard; returns (shard, frames, invalid episodes)."""
-    env = _env(task, image_size)
-    policy_factory = settings_for(task).policy
-    imgs, states, acts, table, invalid, first = [], [], [], [], 0, 0
-    for ep in episodes:
-        im, st, ac, env_seed, bad = rollout(env, policy_factory, seed, ep, length)
-        imgs.append(im); states.append(st); acts.append(ac)
-        table.append([ep, first, len(im), env_seed])
-        first += len(im)
-        invalid += bad
-    arrays = {"images": np.concatenate(imgs), "states": np.concatenate(states, dtype=np.float32),
-              "actions": np.concatenate(acts, dtype=np.float32), "episodes": np.asarray(table, dtype=np.int64)}
-    write_shard(Path(root), shard, arrays, extra={"invalid_episodes": invalid})
-    return shard, first, invalid
 
 
 def plan_shards(n_episodes: int, per_shard: int) -> list[list[int]]:

@@ -1,8 +1,8 @@
 """The `ray` backend of the collector (`--backend ray [--address ADDR]`, docs/RAY.md).
 
 The shards still to do run as Ray tasks, one per shard (`num_cpus=1`), each calling the very
-`collect.core.collect_shard` the local backend calls: episode i depends on the master seed and i only,
-so the data are byte-identical to the local backend's, whatever node runs which shard.
+`collect.shard_worker.collect_shard` the local backend calls: episode i depends on the master seed and
+i only, so the data are byte-identical to the local backend's, whatever node runs which shard.
 A worker that dies mid-shard (machine lost, OOM kill) is retried by Ray (`MAX_RETRIES`); the dead
 attempt's half-written temporary shard directory never counts as data (`write_shard` renames a
 complete directory into place) and `collect()` removes such leftovers at its end.
@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import os
 from typing import Iterable, Iterator
+
+from collect.errors import CollectError
+from collect.shard_worker import collect_shard
 
 MAX_RETRIES = 3  # attempts after the first, per shard, when its worker process dies
 CRASH_ENV = "PLAN2VEC_TEST_CRASH_SHARD"  # test hook, see _crash_for_test
@@ -54,7 +57,6 @@ def _crash_for_test(shard: int) -> None:
 
 
 def _shard_task(*args):
-    from collect.core import collect_shard
     _crash_for_test(args[4])
     return collect_shard(*args)
 
@@ -78,7 +80,6 @@ def run_shards(shard_args: Iterable[tuple], address: str | None = None) -> Itera
                 try:
                     yield ray.get(ref)
                 except (ray.exceptions.RayError, OSError, ValueError, RuntimeError) as e:
-                    from collect.core import CollectError
                     last = (str(e).strip().splitlines() or [type(e).__name__])[-1]
                     raise CollectError(f"shard {shard_of[ref]} failed on Ray after {MAX_RETRIES} retries "
                                        f"({type(e).__name__}: {last}); the finished shards are kept: run "
