@@ -27,6 +27,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from sim.registry import make, task_ids  # not `import sim`: sim/__init__.py imports this module
+
 GYM_VERSION = 1  # the -v<k> of every id; bump when a change makes old episodes replay differently
 NAMESPACE = "plan2vec"
 _OWN_OPTIONS = ("render_goal", "goal_spec")  # handled here, never passed to the task
@@ -54,12 +56,10 @@ class Plan2VecEnv(gymnasium.Env):
                  **task_kwargs: Any):
         """task: a `sim.task_ids()` id; render_goal: the default of the "render_goal" reset option;
         task_kwargs go to `sim.make` (e.g. image_size)."""
-        import sim
-
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"{task}: render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
-        self.task = sim.make(task, **task_kwargs)
+        self.task = make(task, **task_kwargs)
         self.task_id = task
         self.render_mode = render_mode
         self.render_goal = bool(render_goal)
@@ -118,10 +118,8 @@ class Plan2VecEnv(gymnasium.Env):
 def register_gymnasium_envs() -> list[str]:
     """Register `plan2vec/<task>-v1` for every task of `sim.task_ids()` not registered yet (call again
     after registering a task of your own); returns the gymnasium ids of all tasks."""
-    import sim
-
     ids = []
-    for task in sim.task_ids():
+    for task in task_ids():
         env_id = gym_id(task)
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, entry_point="sim.gym_env:Plan2VecEnv", kwargs={"task": task},
