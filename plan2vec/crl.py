@@ -21,19 +21,17 @@ CLI: python -m plan2vec.crl --data DIR --out RUN [--steps N] [--seed S]
 """
 from __future__ import annotations
 
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from torch.nn import functional as F
 
-from collect import atomic
-from plan2vec.nets import pick_device, seed_torch, to_input
+from plan2vec.nets import to_input
 from plan2vec.representation import Representation
 from plan2vec.temporal_sampling import GoalSampler, ImageEncoderNet, encode_numpy, temporal_auc
+from plan2vec.temporal_trainer import TemporalNet, TemporalTrainer
 
 FORMAT_VERSION = 1
 
@@ -71,8 +69,11 @@ class CRLConfig:
     """show a progress bar"""
 
 
-class CRLNet(nn.Module):
+class CRLNet(TemporalNet):
     """φ and ψ; `forward(x)` = [φ̂(x), ψ̂(x)] (B, 2·latent_dim), rows L2-normalised per half."""
+
+    Config = CRLConfig
+    format_version = FORMAT_VERSION
 
     def __init__(self, obs_shape, cfg: CRLConfig):
         super().__init__()
@@ -84,19 +85,6 @@ class CRLNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.cat([F.normalize(self.phi(x), dim=-1), F.normalize(self.psi(x), dim=-1)], -1)
-
-    def save(self, path, info: dict) -> None:
-        atomic.torch_save({"format": FORMAT_VERSION, "config": asdict(self.cfg), "obs_shape": list(self.obs_shape),
-                           "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}, "info": info}, path)
-
-    @classmethod
-    def load(cls, path, device="auto") -> "CRLNet":
-        blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-        d = dict(blob["config"])
-        d["widths"] = tuple(d["widths"])
-        net = cls(blob["obs_shape"], CRLConfig(**d))
-        net.load_state_dict(blob["state_dict"])
-        return net.to(device if isinstance(device, torch.device) else pick_device(device)).eval()
 
 
 def critic_distance(z: np.ndarray, goal: np.ndarray, latent_dim: int, temperature: float) -> np.ndarray:
@@ -142,54 +130,50 @@ def _val_auc(net: CRLNet, view, device, seed: int) -> float:
     return temporal_auc(dist, view, "val", n=net.cfg.val_pairs, seed=seed)
 
 
+class CRLTrainer(TemporalTrainer):
+    """Symmetric InfoNCE of φ(anchor) against ψ(future) (the skeleton: plan2vec/temporal_trainer.py)."""
+
+    name, net_cls, auc_of = "crl", CRLNet, "distance"
+
+    def val_auc(self) -> float:
+        return _val_auc(self.net, self.view, self.device, self.seed)
+
+    def setup(self) -> None:
+        cfg, seed = self.cfg, self.seed
+        self.sampler = GoalSampler(self.view, "train", cfg.gamma, seed, need_next=True)  # anchors with a future
+        self.val_sampler = GoalSampler(self.view, "val", cfg.gamma, seed + 1, need_next=True)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+
+    def step(self):
+        net, images, device = self.net, self.view.images, self.device
+        b = self.sampler.batch(self.cfg.batch)
+        phi = F.normalize(net.phi(to_input(images[b["obs"]], device)), dim=-1)
+        psi = F.normalize(net.psi(to_input(images[b["future"]], device)), dim=-1)
+        loss, acc = infonce_loss(phi, psi, self.cfg.temperature)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return loss, acc
+
+    def log(self, stats):
+        loss, acc = stats
+        return ([round(float(loss.detach()), 4), round(acc, 4)],
+                {"loss": f"{float(loss.detach()):.3f}", "acc": f"{acc:.2f}"})
+
+    def metrics(self, untrained_auc: float) -> dict:
+        net, images, device, d = self.net, self.view.images, self.device, self.cfg.latent_dim
+        with torch.no_grad():
+            vb = self.val_sampler.batch(self.cfg.batch)
+            z_a = net(to_input(images[vb["obs"]], device))
+            z_g = net(to_input(images[vb["future"]], device))
+            val_loss, val_acc = infonce_loss(z_a[:, :d], z_g[:, d:], self.cfg.temperature)
+        return {"val_infonce": float(val_loss), "val_top1": val_acc, "val_temporal_auc": self.val_auc(),
+                "untrained_val_temporal_auc": untrained_auc}
+
+
 def train_crl(view, cfg: CRLConfig, out, seed: int = 0) -> CRLNet:
     """Train on the view's training frames; writes out/crl.pt and out/crl.json. Reads no state."""
-    from tqdm import tqdm
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    seed_torch(seed)
-    np.random.seed(seed)
-    device = pick_device(cfg.device)
-    obs_shape = tuple(view.images.shape[1:])
-    net = CRLNet(obs_shape, cfg).to(device)
-    untrained_auc = _val_auc(net, view, device, seed)
-    sampler = GoalSampler(view, "train", cfg.gamma, seed, need_next=True)  # anchors with a future
-    val_sampler = GoalSampler(view, "val", cfg.gamma, seed + 1, need_next=True)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    history, t0 = [], time.time()
-    net.train()
-    bar = tqdm(range(cfg.steps), desc="crl", disable=not cfg.progress, dynamic_ncols=True)
-    for step in bar:
-        b = sampler.batch(cfg.batch)
-        phi = F.normalize(net.phi(to_input(view.images[b["obs"]], device)), dim=-1)
-        psi = F.normalize(net.psi(to_input(view.images[b["future"]], device)), dim=-1)
-        loss, acc = infonce_loss(phi, psi, cfg.temperature)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if step % 50 == 0 or step == cfg.steps - 1:
-            history.append([step, round(float(loss.detach()), 4), round(acc, 4)])
-            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", acc=f"{acc:.2f}")
-    train_seconds = time.time() - t0
-    net.eval()
-    with torch.no_grad():
-        vb = val_sampler.batch(cfg.batch)
-        z_a = net(to_input(view.images[vb["obs"]], device))
-        z_g = net(to_input(view.images[vb["future"]], device))
-        d = cfg.latent_dim
-        val_loss, val_acc = infonce_loss(z_a[:, :d], z_g[:, d:], cfg.temperature)
-    report = {"train_seconds": round(train_seconds, 1), "val_infonce": float(val_loss), "val_top1": val_acc,
-              "val_temporal_auc": _val_auc(net, view, device, seed), "untrained_val_temporal_auc": untrained_auc,
-              "temporal_auc_definition": "ROC-AUC of distance separating val pairs 1-2 steps apart from pairs "
-                                         "≥ 20 steps apart or in different episodes",
-              "device": str(device), "threads": torch.get_num_threads(), "seed": seed, "config": asdict(cfg),
-              "data_meta": dict(view.meta), "loss_history": history}
-    net.save(out / "crl.pt", {k: report[k] for k in ("train_seconds", "val_temporal_auc", "seed")})
-    atomic.write_json(out / "crl.json", report)
-    return net
+    return CRLTrainer(view, cfg, out, seed).run()
 
 
 class CRL:

@@ -22,18 +22,17 @@ CLI: python -m plan2vec.hilp --data DIR --out RUN [--steps N] [--seed S]
 from __future__ import annotations
 
 import copy
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from collect import atomic
-from plan2vec.nets import pick_device, seed_torch, to_input
+from plan2vec.nets import to_input
 from plan2vec.representation import Representation
 from plan2vec.temporal_sampling import GoalSampler, ImageEncoderNet, encode_numpy, temporal_auc
+from plan2vec.temporal_trainer import TemporalNet, TemporalTrainer
 
 FORMAT_VERSION = 1
 
@@ -81,8 +80,11 @@ class HILPConfig:
     """show a progress bar"""
 
 
-class HILPNet(nn.Module):
+class HILPNet(TemporalNet):
     """E networks φ_e; `members(x)` (E, B, d); `forward(x)` = [φ_1, …, φ_E] / √E (B, E·d)."""
+
+    Config = HILPConfig
+    format_version = FORMAT_VERSION
 
     def __init__(self, obs_shape, cfg: HILPConfig):
         super().__init__()
@@ -100,19 +102,6 @@ class HILPNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         m = self.members(x)
         return m.permute(1, 0, 2).reshape(len(x), -1) / float(np.sqrt(len(self.phis)))
-
-    def save(self, path, info: dict) -> None:
-        atomic.torch_save({"format": FORMAT_VERSION, "config": asdict(self.cfg), "obs_shape": list(self.obs_shape),
-                           "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}, "info": info}, path)
-
-    @classmethod
-    def load(cls, path, device="auto") -> "HILPNet":
-        blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-        d = dict(blob["config"])
-        d["widths"] = tuple(d["widths"])
-        net = cls(blob["obs_shape"], HILPConfig(**d))
-        net.load_state_dict(blob["state_dict"])
-        return net.to(device if isinstance(device, torch.device) else pick_device(device)).eval()
 
 
 def hilbert_value(phi_s: torch.Tensor, phi_g: torch.Tensor) -> torch.Tensor:
@@ -166,34 +155,30 @@ def _offset_curve(net: HILPNet, view, device, seed: int, offsets=(1, 2, 5, 10, 2
     return out
 
 
-def train_hilp(view, cfg: HILPConfig, out, seed: int = 0) -> HILPNet:
-    """Train on the view's training transitions; writes out/hilp.pt and out/hilp.json. Reads no state."""
-    from tqdm import tqdm
+class HILPTrainer(TemporalTrainer):
+    """Expectile regression of V = −‖φ(s) − φ(g)‖ towards a Polyak target (the skeleton:
+    plan2vec/temporal_trainer.py)."""
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    seed_torch(seed)
-    np.random.seed(seed)
-    device = pick_device(cfg.device)
-    net = HILPNet(tuple(view.images.shape[1:]), cfg).to(device)
-    untrained = _val_report(net, view, device, seed)["val_temporal_auc"]
-    target = copy.deepcopy(net).requires_grad_(False)
-    sampler = GoalSampler(view, "train", cfg.goal_gamma, seed, need_next=True)
-    goal_rng = np.random.default_rng([seed, 1])
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    history, t0 = [], time.time()
-    net.train()
-    target.train()  # BatchNorm on batch statistics, like the online net
-    bar = tqdm(range(cfg.steps), desc="hilp", disable=not cfg.progress, dynamic_ncols=True)
-    B = cfg.batch
-    for step in bar:
-        b = sampler.batch(B)
-        goals = np.where(goal_rng.random(B) < cfg.p_random_goal, b["random"], b["future"])
+    name, net_cls, auc_of = "hilp", HILPNet, "‖z(a) − z(b)‖"
+
+    def val_auc(self) -> float:
+        return _val_report(self.net, self.view, self.device, self.seed)["val_temporal_auc"]
+
+    def setup(self) -> None:
+        cfg, seed = self.cfg, self.seed
+        self.target = copy.deepcopy(self.net).requires_grad_(False)
+        self.target.train()  # BatchNorm on batch statistics, like the online net
+        self.sampler = GoalSampler(self.view, "train", cfg.goal_gamma, seed, need_next=True)
+        self.goal_rng = np.random.default_rng([seed, 1])
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+
+    def step(self):
+        cfg, net, target, device, B = self.cfg, self.net, self.target, self.device, self.cfg.batch
+        b = self.sampler.batch(B)
+        goals = np.where(self.goal_rng.random(B) < cfg.p_random_goal, b["random"], b["future"])
         reward = torch.as_tensor((goals == b["obs"]).astype(np.float32) - 1.0, device=device)  # −1 a step, 0 at the goal
         mask = torch.as_tensor((goals != b["obs"]).astype(np.float32), device=device)
-        x = to_input(view.images[np.r_[b["obs"], b["next"], goals]], device)
+        x = to_input(self.view.images[np.r_[b["obs"], b["next"], goals]], device)
         with torch.no_grad():
             t_s, t_n, t_g = target.members(x).split(B, dim=1)  # (E, B, d) each
             next_v = hilbert_value(t_n, t_g)  # (E, B)
@@ -203,27 +188,27 @@ def train_hilp(view, cfg: HILPConfig, out, seed: int = 0) -> HILPNet:
         on = net.members(torch.cat([x[:B], x[2 * B:]]))  # s and g in one pass
         v = hilbert_value(on[:, :B], on[:, B:])
         loss = expectile_loss(adv[None], q_each - v, cfg.expectile).mean(1).sum()
-        opt.zero_grad(set_to_none=True)
+        self.opt.zero_grad(set_to_none=True)
         loss.backward()
-        opt.step()
+        self.opt.step()
         with torch.no_grad():
             for p, tp in zip(net.parameters(), target.parameters()):
                 tp.lerp_(p, cfg.target_tau)
-        if step % 50 == 0 or step == cfg.steps - 1:
-            history.append([step, round(float(loss.detach()), 4), round(float(v.detach().mean()), 3)])
-            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", v=f"{float(v.detach().mean()):.2f}")
-    train_seconds = time.time() - t0
-    net.eval()
-    report = {"train_seconds": round(train_seconds, 1), **_val_report(net, view, device, seed),
-              "untrained_val_temporal_auc": untrained,
-              "val_distance_by_offset": _offset_curve(net, view, device, seed),
-              "temporal_auc_definition": "ROC-AUC of ‖z(a) − z(b)‖ separating val pairs 1-2 steps apart from "
-                                         "pairs ≥ 20 steps apart or in different episodes",
-              "device": str(device), "threads": torch.get_num_threads(), "seed": seed, "config": asdict(cfg),
-              "data_meta": dict(view.meta), "loss_history": history}
-    net.save(out / "hilp.pt", {k: report[k] for k in ("train_seconds", "val_temporal_auc", "seed")})
-    atomic.write_json(out / "hilp.json", report)
-    return net
+        return loss, v
+
+    def log(self, stats):
+        loss, v = stats
+        return ([round(float(loss.detach()), 4), round(float(v.detach().mean()), 3)],
+                {"loss": f"{float(loss.detach()):.3f}", "v": f"{float(v.detach().mean()):.2f}"})
+
+    def metrics(self, untrained_auc: float) -> dict:
+        return {**_val_report(self.net, self.view, self.device, self.seed), "untrained_val_temporal_auc": untrained_auc,
+                "val_distance_by_offset": _offset_curve(self.net, self.view, self.device, self.seed)}
+
+
+def train_hilp(view, cfg: HILPConfig, out, seed: int = 0) -> HILPNet:
+    """Train on the view's training transitions; writes out/hilp.pt and out/hilp.json. Reads no state."""
+    return HILPTrainer(view, cfg, out, seed).run()
 
 
 class HILP:

@@ -23,8 +23,7 @@ CLI: python -m plan2vec.qrl --data DIR --out RUN [--steps N] [--seed S]
 """
 from __future__ import annotations
 
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +31,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from collect import atomic
-from plan2vec.nets import pick_device, seed_torch, to_input
+from plan2vec.nets import to_input
 from plan2vec.representation import Representation
 from plan2vec.temporal_sampling import EpisodeIndex, GoalSampler, ImageEncoderNet, encode_numpy, temporal_auc
+from plan2vec.temporal_trainer import TemporalNet, TemporalTrainer
 
 FORMAT_VERSION = 1
 
@@ -101,8 +100,11 @@ class IQE(nn.Module):
         return a * comps.max(-1).values + (1 - a) * comps.mean(-1)
 
 
-class QRLNet(nn.Module):
+class QRLNet(TemporalNet):
     """f: images → (B, K·m) latents, and the IQE head with its learned maxmean weight."""
+
+    Config = QRLConfig
+    format_version = FORMAT_VERSION
 
     def __init__(self, obs_shape, cfg: QRLConfig):
         super().__init__()
@@ -114,19 +116,6 @@ class QRLNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.f(x)
-
-    def save(self, path, info: dict) -> None:
-        atomic.torch_save({"format": FORMAT_VERSION, "config": asdict(self.cfg), "obs_shape": list(self.obs_shape),
-                           "state_dict": {k: v.cpu() for k, v in self.state_dict().items()}, "info": info}, path)
-
-    @classmethod
-    def load(cls, path, device="auto") -> "QRLNet":
-        blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-        d = dict(blob["config"])
-        d["widths"] = tuple(d["widths"])
-        net = cls(blob["obs_shape"], QRLConfig(**d))
-        net.load_state_dict(blob["state_dict"])
-        return net.to(device if isinstance(device, torch.device) else pick_device(device)).eval()
 
 
 class QRLRep(Representation):
@@ -171,61 +160,59 @@ def _offset_curve(net: QRLNet, view, device, seed: int, offsets=(1, 2, 5, 10, 20
     return out
 
 
-def train_qrl(view, cfg: QRLConfig, out, seed: int = 0) -> QRLNet:
-    """Train on the view's training transitions; writes out/qrl.pt and out/qrl.json. Reads no state."""
-    from tqdm import tqdm
+class QRLTrainer(TemporalTrainer):
+    """Push random pairs apart, ≤ 1 per observed step, by dual ascent on λ (the skeleton:
+    plan2vec/temporal_trainer.py)."""
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    seed_torch(seed)
-    np.random.seed(seed)
-    device = pick_device(cfg.device)
-    net = QRLNet(tuple(view.images.shape[1:]), cfg).to(device)
-    auc = lambda: temporal_auc(lambda a, b: _distances(net, view, device, a, b), view, "val", n=cfg.val_pairs, seed=seed)
-    untrained = auc()
-    sampler = GoalSampler(view, "train", 0.0, seed, need_next=True)
-    log_lam = torch.zeros((), device=device, requires_grad=True)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    opt_lam = torch.optim.Adam([log_lam], lr=cfg.lambda_lr)
-    history, t0 = [], time.time()
-    net.train()
-    B = cfg.batch
-    bar = tqdm(range(cfg.steps), desc="qrl", disable=not cfg.progress, dynamic_ncols=True)
-    for step in bar:
-        b = sampler.batch(B)
-        z = net(to_input(view.images[np.r_[b["obs"], b["next"], b["random"]]], device))
+    name, net_cls, auc_of = "qrl", QRLNet, "d(a, b)"
+    history_columns = ("step", "push", "violation", "lambda", "mean d(random pair)")
+
+    def val_auc(self) -> float:
+        net, view, device = self.net, self.view, self.device
+        return temporal_auc(lambda a, b: _distances(net, view, device, a, b), view, "val", n=self.cfg.val_pairs,
+                            seed=self.seed)
+
+    def setup(self) -> None:
+        self.sampler = GoalSampler(self.view, "train", 0.0, self.seed, need_next=True)
+        self.log_lam = torch.zeros((), device=self.device, requires_grad=True)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=self.cfg.lr)
+        self.opt_lam = torch.optim.Adam([self.log_lam], lr=self.cfg.lambda_lr)
+
+    def step(self):
+        cfg, net, B = self.cfg, self.net, self.cfg.batch
+        b = self.sampler.batch(B)
+        z = net(to_input(self.view.images[np.r_[b["obs"], b["next"], b["random"]]], self.device))
         z_s, z_n, z_g = z.split(B)
         d_neg = net.iqe(z_s, z_g)
         d_pos = net.iqe(z_s, z_n)
         push = (100.0 * F.softplus(5.0 - d_neg / 100.0)).mean()
         violation = F.relu(d_pos - 1.0).pow(2).mean()
-        lam = log_lam.exp()
+        lam = self.log_lam.exp()
         # encoder: push + λ·violation; λ: dual ascent on (violation − ε) (λ grows while it is violated)
         loss = push + lam.detach() * violation + lam * (cfg.epsilon - violation.detach())
-        opt.zero_grad(set_to_none=True)
-        opt_lam.zero_grad(set_to_none=True)
+        self.opt.zero_grad(set_to_none=True)
+        self.opt_lam.zero_grad(set_to_none=True)
         loss.backward()
-        opt.step()
-        opt_lam.step()
-        if step % 50 == 0 or step == cfg.steps - 1:
-            history.append([step, round(float(push.detach()), 3), round(float(violation.detach()), 4),
-                            round(float(lam.detach()), 3), round(float(d_neg.detach().mean()), 2)])
-            bar.set_postfix(d_neg=f"{float(d_neg.detach().mean()):.1f}", viol=f"{float(violation.detach()):.3f}",
-                            lam=f"{float(lam.detach()):.2f}")
-    train_seconds = time.time() - t0
-    net.eval()
-    report = {"train_seconds": round(train_seconds, 1), "val_temporal_auc": auc(), "untrained_val_temporal_auc": untrained,
-              "val_distance_by_offset": _offset_curve(net, view, device, seed), "lambda": float(log_lam.detach().exp()),
-              "temporal_auc_definition": "ROC-AUC of d(a, b) separating val pairs 1-2 steps apart from pairs "
-                                         "≥ 20 steps apart or in different episodes",
-              "device": str(device), "threads": torch.get_num_threads(), "seed": seed, "config": asdict(cfg),
-              "data_meta": dict(view.meta), "loss_history": history,
-              "loss_history_columns": ["step", "push", "violation", "lambda", "mean d(random pair)"]}
-    net.save(out / "qrl.pt", {k: report[k] for k in ("train_seconds", "val_temporal_auc", "seed")})
-    atomic.write_json(out / "qrl.json", report)
-    return net
+        self.opt.step()
+        self.opt_lam.step()
+        return push, violation, lam, d_neg
+
+    def log(self, stats):
+        push, violation, lam, d_neg = stats
+        return ([round(float(push.detach()), 3), round(float(violation.detach()), 4), round(float(lam.detach()), 3),
+                 round(float(d_neg.detach().mean()), 2)],
+                {"d_neg": f"{float(d_neg.detach().mean()):.1f}", "viol": f"{float(violation.detach()):.3f}",
+                 "lam": f"{float(lam.detach()):.2f}"})
+
+    def metrics(self, untrained_auc: float) -> dict:
+        return {"val_temporal_auc": self.val_auc(), "untrained_val_temporal_auc": untrained_auc,
+                "val_distance_by_offset": _offset_curve(self.net, self.view, self.device, self.seed),
+                "lambda": float(self.log_lam.detach().exp())}
+
+
+def train_qrl(view, cfg: QRLConfig, out, seed: int = 0) -> QRLNet:
+    """Train on the view's training transitions; writes out/qrl.pt and out/qrl.json. Reads no state."""
+    return QRLTrainer(view, cfg, out, seed).run()
 
 
 class QRL:
