@@ -18,10 +18,9 @@ import tempfile
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 import trimesh
-from pybullet_utils.bullet_client import BulletClient
 
+from sim._bullet import direct_client, pybullet  # imported on first use, without PyBullet's console noise
 from sim.base import Env
 from sim.registry import MANIPULATION, register
 
@@ -224,7 +223,7 @@ class RopeEnv(Env):
         tube_mesh(pr.length, pr.radius, pr.rings, pr.render_sections).export(self._render_path)
         self._margin = pr.radius - pr.sim_radius if pr.collision_margin is None else pr.collision_margin
         self._rest_z = -float(mesh.vertices[:, 2].min()) + self._margin  # bottom face on the table
-        self._client = BulletClient(connection_mode=p.DIRECT)
+        self._client = direct_client()  # BulletClient(connection_mode=pybullet.DIRECT)
         self._view = self._client.computeViewMatrix([0, 0, 1.0], [0, 0, 0], [0, 1, 0])
         self._proj = _ortho_projection(VIEW_HALF, 0.1, 2.0)
         self._seed = 0
@@ -240,7 +239,7 @@ class RopeEnv(Env):
     # ------------------------------------------------------------------ world
     def _build(self) -> None:
         """Fresh world: table + straight rope at the seeded pose (never reused: see module doc)."""
-        c, pr = self._client, self.params
+        c, pr, p = self._client, self.params, pybullet()
         c.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD)
         c.setGravity(0, 0, -9.81)
         c.setTimeStep(pr.time_step)
@@ -273,7 +272,7 @@ class RopeEnv(Env):
 
     def _nodes(self) -> np.ndarray:
         """(rings * sections, 3) node positions."""
-        _, v = self._client.getMeshData(self._rope, -1, flags=p.MESH_DATA_SIMULATION_MESH)
+        _, v = self._client.getMeshData(self._rope, -1, flags=pybullet().MESH_DATA_SIMULATION_MESH)
         return np.asarray(v, dtype=np.float64)
 
     def _ring_centres(self, nodes: np.ndarray) -> np.ndarray:
@@ -374,6 +373,7 @@ class RopeEnv(Env):
         return True
 
     def _render(self) -> np.ndarray:
+        p = pybullet()
         img = self._client.getCameraImage(self.image_size, self.image_size, self._view, self._proj,
                                           renderer=p.ER_TINY_RENDERER, shadow=0,
                                           lightDirection=[0.3, 0.3, 1.0], flags=p.ER_NO_SEGMENTATION_MASK)
