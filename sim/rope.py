@@ -507,4 +507,4 @@ def make_rope(**kwargs) -> RopeEnv:
 
 
 register("rope", make_rope, "PyBullet mass-spring soft-body rope on a table, pick-and-place, 64x64 top-down",
-         tags=("pybullet", "soft-body", "rope", "pick-and-place"), traits=MANIPULATION)
+         tags=("pybullet", "soft-body", "rope", "pick-and-place"), traits=MANIPULATION, tier="rope")
