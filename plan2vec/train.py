@@ -64,7 +64,8 @@ class ValueIterationConfig:
     """total gradient steps (`--resume` continues the count up to this); default (None): the budget rule
     `budget_updates(nodes)` = 8000 × max(1, round(√(nodes / 90 000))): 8000 up to 200k nodes (binary and
     local-metric costs converge in ~2000 on the point-mass rooms, metric (gt) costs need ~7000, the 90k-node
-    medium maze plateaus from ~6000), 24 000 at 900k (docs/PLAN2VEC_FIGURES.md, "Value iteration at scale")"""
+    medium maze levels off between 4000 and 8000: leaderboard/scale/vi_budget.md), 24 000 at 900k
+    (docs/PLAN2VEC_FIGURES.md, "Value iteration at scale")"""
     updates_per_epoch: int = 10
     """gradient steps per epoch; the node-latent cache is refreshed and new games played every epoch
     (values propagate about one hop per refresh, so short epochs converge in fewer gradient steps)"""
@@ -171,7 +172,8 @@ BUDGET_BASE_UPDATES, BUDGET_BASE_NODES = 8000, 90_000
 def budget_updates(n_nodes: int) -> int:
     """The value-iteration budget rule: 8000 × max(1, round(√(n_nodes / 90 000))) gradient steps.
 
-    8000 is where graph planning success of the 90k-node medium maze plateaus (bench/vi_budget.py); the square root
+    8000 is where graph planning success of the 90k-node medium maze has levelled off (it is about the same at
+    4000, 6000 and 8000 updates: leaderboard/scale/vi_budget.md, from bench/vi_budget.py); the square root
     follows the graph: with the same games per update, the (start, goal) pairs per node shrink as 1/N, and
     the values' hop range (the diameter in hops) barely grows with density (mean held-out hops 20 at 90k,
     22 at 900k nodes), so the budget grows slower than N. Rounded to whole multiples of 8000."""

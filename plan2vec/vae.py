@@ -438,8 +438,8 @@ class VAEArgs(VAEConfig):
     """data-set folder (written by collect/)"""
     out: Path
     """run folder to write into"""
-    no_progress: bool = False
-    """hide the progress bar"""
+    # the progress bar: VAEConfig's own `progress` field (--progress / --no-progress); a second field of
+    # the same flag name here made tyro fail on --help
 
 
 def main(args: VAEArgs) -> dict:
@@ -449,7 +449,7 @@ def main(args: VAEArgs) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     cfg = VAEConfig(**{k: v for k, v in asdict(args).items() if k in VAEConfig.__dataclass_fields__})
     atomic.write_json(args.out / "vae_config.json", {"config": asdict(cfg), "data": str(args.data), "data_meta": ds.meta})
-    train_vae(ds, cfg, args.out, progress=not args.no_progress and cfg.progress)
+    train_vae(ds, cfg, args.out)
     report = json.loads((args.out / "vae.json").read_text())
     fg = f", foreground {report['fg_recon_mse']:.4f}" if report.get("fg_recon_mse") is not None else ""
     print(f"VAE val reconstruction MSE {report['val_recon_mse']:.5f}{fg} (untrained {report['untrained_val_recon_mse']:.4f}), "
