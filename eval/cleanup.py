@@ -62,7 +62,7 @@ def clean_up(env, ds, models, planner, localiser, servo, representation, cfg, st
     from tqdm import tqdm
 
     from eval import episodes as E
-    from eval.closed_loop import StuckEscape, rollout_episode
+    from eval.rollout import StuckEscape, rollout_episode
 
     es = E.load_or_create(cfg.task, kind="cleanup", progress=cfg.progress)
     eps = es.episodes[: cfg.cleanup_episodes] if cfg.cleanup_episodes else es.episodes

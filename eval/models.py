@@ -1,7 +1,7 @@
 """What the closed loop needs from a graph run and its representations, behind one small interface.
 
 `RunModels` bundles the graph run's local metric and graph (shared by every method) and the loaded
-representations (`LoadedRepresentation`: node latents + distance + identity) as numpy-in/numpy-out
+representations (`LoadedRepresentation`, eval/latents.py: node latents + distance + identity) as numpy-in/numpy-out
 callables, so planners never touch torch and tests can build a fake run ("latent = state") without
 networks. `load_run(run_dir, ds, reps)` builds it from the run-folder contract (docs/ARCHITECTURE.md):
 local_metric.pt, graph.npz; φ (global_metric.pt, node_latents.npy) and the local-metric encoder are the
@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from eval.latents import LoadedRepresentation  # noqa: F401  (re-exported: RunModels.reps holds them)
 
 LOCALISE_HNSW_ABOVE = 200_000  # graph nodes above which localisation uses an HNSW index
 
@@ -90,26 +91,6 @@ class RunModels:
         return np.asarray(x)[None]
 
 
-@dataclass
-class LoadedRepresentation:
-    """A representation ready for the planners: node latents (N, d) of the graph's nodes, `encode` of
-    observations, its distance, and the identity that goes into every result record."""
-
-    name: str
-    node_latents: np.ndarray
-    encode: Callable[[np.ndarray], np.ndarray]
-    """obs (B, ...) → (B, d)"""
-    distance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
-    """z (N, d), goal (d,) → (N,); None: L2"""
-    straight_lines: bool = True
-    identity: dict = field(default_factory=dict)
-    """name, source, config_hash, config_diff, files_hash, folder, seed, code version and seconds of training"""
-
-    def planning_distance(self):
-        from eval.planners import l2_distance
-        return self.distance or l2_distance
-
-
 def faiss_search(vectors: np.ndarray):
     """Exact L2 search over `vectors` (faiss IndexFlatL2); returns search(q, k) -> (dist, idx)."""
     import faiss
@@ -125,13 +106,6 @@ def faiss_search(vectors: np.ndarray):
         d, i = index.search(np.ascontiguousarray(q, dtype=np.float32).reshape(-1, v.shape[1]), k)
         return np.sqrt(np.maximum(d, 0)), i
     return search
-
-
-def _fingerprint(*arrays) -> str:
-    h = hashlib.sha256()
-    for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()[:16]
 
 
 def run_variant(config: dict) -> dict:
@@ -208,26 +182,3 @@ def _graph_hash(run_dir: Path) -> str:
     for f in ("local_metric.pt", "graph.npz"):
         h.update(bytes.fromhex(content_digest(Path(run_dir) / f)))
     return h.hexdigest()[:16]
-
-
-def _node_obs(ds, frames, obs_kind):
-    return ds.images[frames] if obs_kind == "image" else ds.states[frames]
-
-
-def cached_node_latents(run_dir: Path, name: str, fn, ds, frames, obs_kind, stamp) -> np.ndarray:
-    """fn over the node observations, cached in RUN/eval_cache/ (keyed by the nodes and a model stamp)."""
-    from eval.common import atomic_write_bytes
-
-    key = _fingerprint(np.asarray(frames), np.asarray([stamp], dtype=np.int64))
-    p = Path(run_dir) / "eval_cache" / f"{name}_node_latents-{key}.npy"
-    if p.exists():
-        return np.load(p)
-    out, B = [], 2048
-    for i in range(0, len(frames), B):
-        out.append(fn(_node_obs(ds, frames[i:i + B], obs_kind)))
-    z = np.concatenate(out).astype(np.float32)
-    import io
-    buf = io.BytesIO()
-    np.save(buf, z)
-    atomic_write_bytes(p, buf.getvalue())
-    return z

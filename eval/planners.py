@@ -27,6 +27,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra as _csgraph_dijkstra
 
 from eval.common import single_query_threads
+from eval.latents import l2_distance
 from eval.models import GraphView
 
 GOAL = -1
@@ -88,7 +89,7 @@ class Planner:
         self.min_separation = float(min_separation)
         self.max_hops = max(self.lookahead, int(max_hops))
         self.goal_node = None
-        self.banned: set[int] = set()  # waypoints the agent got stuck on (eval.closed_loop.StuckEscape)
+        self.banned: set[int] = set()  # waypoints the agent got stuck on (eval.rollout.StuckEscape)
         self.chain: list[int] = []  # the nodes of the last decision's waypoint chain, current node first
 
     def begin(self, goal_node: int, goal_feature: np.ndarray | None = None) -> None:
@@ -137,10 +138,6 @@ class Planner:
 
     def _step(self, node: int) -> int:
         raise NotImplementedError
-
-
-def l2_distance(z: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    return ((z - goal) ** 2).sum(1)  # squared: the same order, no square root per decision
 
 
 class GreedyPlanner(Planner):

@@ -177,7 +177,7 @@ def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
 
 def load_representation(name: str, models, ds, device: str = "auto", config=None):
     """LoadedRepresentation of `name` over the graph nodes of `models` (RunModels)."""
-    from eval.models import LoadedRepresentation, _node_obs, cached_node_latents
+    from eval.latents import LoadedRepresentation, cached_node_latents
 
     spec = spec_for(name)
     run_dir = Path(models.run_dir)

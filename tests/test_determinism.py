@@ -60,7 +60,7 @@ def test_the_inverse_model_digest_leaves_out_its_wall_time_and_data_path(data, t
     import shutil
 
     from collect.dataset import open_dataset
-    from eval.closed_loop import file_sha
+    from eval.jobs import file_sha
     from eval.inverse_model import InverseModelConfig, train_inverse_model
     moved = tmp_path / "elsewhere"
     shutil.copytree(data, moved)

@@ -19,7 +19,8 @@ from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
 from eval import episodes as E
 from eval.closed_loop import ClosedLoopConfig, evaluate
-from eval.models import GraphView, LoadedRepresentation, RunModels, faiss_search
+from eval.latents import LoadedRepresentation
+from eval.models import GraphView, RunModels, faiss_search
 from eval.oracle_graph import ground_truth_graph
 from eval.planners import GOAL, GreedyPlanner, InterpPlanner, RandomPlanner, ShortestPathPlanner
 from eval.scoring import EpisodeTracker, bootstrap_ci
@@ -225,7 +226,7 @@ def test_min_separation_chains_past_near_duplicates():
 def _trap_walk(escape_on, limit=60):
     """The closed loop's call order on a grid 'world' whose servo cannot enter trap nodes (a corner the
     graph's edges cut: the agent pushes into the wall and its image stops changing)."""
-    from eval.closed_loop import StuckEscape
+    from eval.rollout import StuckEscape
     g, z = _grid_graph(9)
     traps = {int(np.ravel_multi_index(rc, (9, 9))) for rc in ((4, 4), (3, 5))}  # on the greedy path and its detour
     start, goal = int(np.ravel_multi_index((4, 0), (9, 9))), int(np.ravel_multi_index((4, 8), (9, 9)))
@@ -257,7 +258,7 @@ def test_stuck_escape_bans_the_waypoints_the_agent_cannot_reach():
     assert ok and steps < 30, steps  # 8 hops + two detours + two stuck windows of 3
     assert esc.detections == 2 and esc.planner.banned == {40, 32}  # exactly the two traps
     # GOAL is never banned; every node banned → the planner falls back to all of them
-    from eval.closed_loop import StuckEscape
+    from eval.rollout import StuckEscape
     g, z = _grid_graph(3)
     p = GreedyPlanner(g, z, "plan2vec-greedy")
     e = StuckEscape(p, step_change=1.0)
@@ -344,7 +345,7 @@ def test_evaluation_processes_write_the_same_records_as_one(open_ds, tmp_path):
 
 
 def test_eval_workers_auto_is_one_for_short_or_large_evaluations():
-    from eval.closed_loop import eval_workers
+    from eval.evaluation import eval_workers
     cfg = ClosedLoopConfig()
     assert eval_workers(cfg, n_jobs=3, n_episodes=10, frames=20000) == 1  # 30 episodes: not worth a spawn
     assert eval_workers(cfg, n_jobs=3, n_episodes=100, frames=20000) == 1  # 300: the loading would eat the gain
@@ -525,7 +526,7 @@ def test_without_edges_drops_both_directions_and_nothing_else():
 
 
 def test_stuck_escape_names_the_edges_of_the_stuck_chains():
-    from eval.closed_loop import StuckEscape
+    from eval.rollout import StuckEscape
     g, z = _grid_graph(5)
     p = ShortestPathPlanner(g, "dijkstra", weight="hops")
     e = StuckEscape(p, step_change=1.0, window=2)

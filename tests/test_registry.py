@@ -13,7 +13,8 @@ import sim
 from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
 from eval import episodes as E
-from eval.closed_loop import ClosedLoopConfig, evaluate, identity, prepare, protocol, short_hash
+from eval.closed_loop import ClosedLoopConfig, evaluate, prepare
+from eval.jobs import identity, protocol, short_hash
 from eval.methods import Method, MethodError, parse_method
 from plan2vec.representation import RepresentationError, TrainingView, resolve
 

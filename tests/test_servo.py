@@ -111,7 +111,7 @@ def test_the_leaderboard_names_a_row_made_with_the_old_servo():
 
 
 def test_the_servo_bench_names_a_wrong_task_and_the_records_tolerate_a_missing_report(load_bench, tmp_path):
-    from eval.closed_loop import inverse_pair_range
+    from eval.jobs import inverse_pair_range
     bench = load_bench("servo_follow", "servo_follow_bench")
     with pytest.raises(SystemExit, match="unknown task nope"):
         bench.main(["--task", "nope"])

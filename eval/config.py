@@ -1,0 +1,124 @@
+"""The closed loop's configuration, `ClosedLoopConfig` (the CLI of eval/closed_loop.py; each field's docstring
+is its --help). A module of its own so that what reads a config — the job list and the result identity
+(eval/jobs.py), the evaluation (eval/evaluation.py), the graph clean-up — never imports the CLI."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from eval.inverse_model import InverseModelConfig
+from eval.methods import DEFAULT_METHODS
+
+
+@dataclass
+class ClosedLoopConfig:
+    """Closed-loop evaluation of methods (representation/planner, or a reference planner) × servos on a
+    task's fixed evaluation episodes. With no arguments: the main job (pointmass-open; collects and
+    trains what is missing)."""
+
+    task: str = "pointmass-open"
+    """task id"""
+    data: Path | None = None
+    """data-set folder (default: data/<task>-n<frames>-s<data-seed>, collected when missing); a --data that
+    holds no data set is an error unless --collect-missing"""
+    collect_missing: bool = False
+    """collect into --data when it holds no complete data set (the default data folder always is)"""
+    frames: int | None = None
+    """frames of the default data set (default: the task's `grid_frames`: 20000, the rope 5000)"""
+    data_seed: int | None = None
+    """collection seed of the default data set (default: --seed, so each training seed has its own data)"""
+    run: Path | None = None
+    """graph run folder (default: runs/<task>/main-n<frames>-s<seed>, trained when missing): the local
+    metric and the graph every method plans on, and plan2vec's φ"""
+    seed: int = 0
+    """training seed: the graph run (local metric, graph, planning game), every representation, the inverse
+    model and the random planner"""
+    name: str | None = None
+    """label of this evaluation in result records (default: seed<seed>); result files are named by a
+    hash of the record's identity, never by this"""
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    """methods: '<representation>/<planner>' (planners greedy, interp) or a reference planner (dijkstra,
+    oracle, random); representations: plan2vec, local-metric, vae, … or one given by --representation"""
+    representation: tuple[str, ...] = ()
+    """outside representations, 'path/to/file.py:Name' or 'package.module:Name'; each adds
+    <name>/greedy and <name>/interp to --methods unless --methods names it already"""
+    rep_args: tuple[str, ...] = ()
+    """config of a representation, 'NAME=ARGS' (e.g. 'vae=--steps 500 --latent-dim 4'), parsed by tyro
+    on the method's Config dataclass"""
+    servos: tuple[Literal["learned", "oracle"], ...] = ("learned",)
+    """servos to evaluate every method with"""
+    references: tuple[str, ...] = ("oracle--oracle",)
+    """extra method--servo pairs (the oracle/oracle reference checks scoring and episodes)"""
+    episodes: int | None = None
+    """evaluate only the first n episodes of the fixed set (default: all)"""
+    episode_set: Literal["test", "dev"] = "test"
+    """which fixed episode set: 'test' (reported) or 'dev' (for choosing settings)"""
+    results: Path = Path("results")
+    """results root: results/<task>/<method>--<servo>--<identity hash>.jsonl"""
+    gifs: int = 3
+    """GIFs of the first this many episodes per method and servo (0: none)"""
+    gif_scale: int = 3
+    """GIF upscaling factor"""
+    prepare: bool = True
+    """collect / train whatever is missing (data set, graph run, representations, inverse model)"""
+    train_args: str = ""
+    """graph-run settings, parsed onto plan2vec.train's TrainConfig (e.g. "--vi.updates 1000 --reward gt")"""
+    inverse_model: Path | None = None
+    """inverse model of the learned servo (default: RUN/inverse_model.pt, trained when missing)"""
+    inverse: InverseModelConfig = field(default_factory=InverseModelConfig)
+    """training settings of the inverse model (when it is missing)"""
+    lookahead: int = 1
+    """graph planners: chain at least this many hops per decision and aim the servo at the last"""
+    min_separation: float = 0.9
+    """chain hops until the waypoint is this far from the current node, in units of a typical one-step
+    move (the median local metric f — ground truth: state distance — over consecutive-frame edges)"""
+    max_hops: int = 8
+    """most hops chained per decision"""
+    escape: bool = True
+    """stuck escape: when the image has not changed over `stuck_window` decisions, the waypoints chosen in
+    that window are banned for the rest of the episode and the planner picks another way (a servo pinned at
+    a wall corner — or a greedy planner on a ridge of V — otherwise repeats the same futile waypoints until
+    the budget ends). Uses only images; applies to every method and servo alike"""
+    stuck_window: int = 3
+    """decisions over which an unchanged image means stuck"""
+    stuck_change: float = 0.25
+    """stuck: mean |Δ pixel| over the window below this fraction of the data set's median one-step change"""
+    derive_escape_off: bool = True
+    """escape off: an episode whose complete escape-on result (same method, servo, graph, episodes and
+    settings) never detected a stuck window is taken from that result instead of simulated again — the
+    escape acts only on a detection, so the rollout is the same (planners that keep state across episodes,
+    `random`, are always simulated; so are episodes that record a GIF). The copied records name the result
+    they came from (`derived_from`) and keep its timings and code version; False simulates every episode"""
+    cleanup: bool = False
+    """graph clean-up (sparse graphical memory's remedy for false edges): before its evaluation, each method
+    plays the task's `cleanup` episodes (same generator, its own seed; never test or dev) on the run's graph
+    with the stuck escape, and every graph edge on a waypoint chain it was stuck on in at least
+    `cleanup_failures` of them is removed; it is then evaluated on that cleaned graph. Uses only images;
+    every planner on the run's graph alike (the oracle's ground-truth graph is left as it is); rows say
+    `cleanup`"""
+    cleanup_failures: int = 2
+    """clean-up: an edge goes when the agent was stuck on it in this many clean-up episodes"""
+    cleanup_episodes: int | None = None
+    """clean-up: the first n clean-up episodes only (default all)"""
+    interp_step: float = 1.0
+    """interp planner: waypoint spacing along the latent line, in median latent edge lengths"""
+    dijkstra_weight: Literal["hops", "metric"] = "metric"
+    """dijkstra edge cost: the local metric f of the edge (the graph's edge values), or 1 per hop"""
+    localise_k: int = 16
+    """localisation: faiss candidates re-scored by the local metric"""
+    overwrite: bool = False
+    """re-evaluate even when a complete result file exists (otherwise it is reused)"""
+    device: str = "auto"
+    """'auto', 'cpu' or 'cuda'"""
+    threads: int = 2
+    """torch CPU threads for training what is missing (recorded: numerics depend on it)"""
+    eval_threads: int = 1
+    """torch CPU threads while evaluating (one image per call: more threads only spin)"""
+    eval_workers: int = 0
+    """processes that evaluate the (method, servo) jobs side by side, each taking the next job not yet
+    taken (the result files are the same as with one; 0: the available CPU cores, but one for a short
+    evaluation — fewer than 400 episodes in all — or a data set over 200k frames, where each process's
+    memory counts)"""
+    progress: bool = True
+    """progress bars"""

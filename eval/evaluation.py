@@ -1,0 +1,283 @@
+"""Evaluating the jobs of a config (eval/jobs.py): one method × servo over the fixed episodes (`evaluate_job`,
+which writes its result file), and every job of a config (`evaluate`: complete result files are reused;
+with several --eval-workers the jobs are first shared out to that many processes)."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from collect.provenance import machine_info
+from eval.common import atomic_write_json, code_version, single_query_threads, write_jsonl
+from eval.config import ClosedLoopConfig
+from eval.jobs import (agent_key, agent_settings, complete_result, derivable_episodes, derived_record, es_kind, file_sha,
+                       identity, inverse_pair_range, jobs, needs_run, protocol, rep_configs, representations_of,
+                       result_stem, settings_label, short_hash, variant_label)
+from eval.methods import Method
+from eval.planners import make_planner
+from eval.rollout import StuckEscape, check_escape, image_step_change, rollout_episode
+from eval.scoring import summarise
+from eval.servos import make_servo
+
+
+# ---------------------------------------------------------------------------------------------
+# one method × servo over the episodes
+def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopConfig, models=None,
+                 oracle_graph=None, inverse_path: Path | None = None, out_dir: Path | None = None,
+                 base: dict | None = None, step_change: float | None = None,
+                 bar_position: int = 0, derive: tuple[str, list[dict]] | None = None,
+                 goal_images: dict | None = None) -> tuple[list[dict], dict]:
+    """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
+
+    base: the identity and provenance fields every record carries; step_change: the data set's
+    `image_step_change` (computed here when None); bar_position: the progress bar's row (one per
+    evaluation process; a bar on a row other than 0 is cleared when done); derive: (result key, records) of
+    the escape-on result whose undetected episodes this escape-off job copies (`derive_escape_off`);
+    goal_images: episode id → goal image, filled and reused across the jobs of one episode set (the rope
+    draws a goal by rebuilding the world and replaying its moves: drawn once, a seed's rope evaluations
+    took 14.3 min instead of 28.9)."""
+    from tqdm import tqdm
+
+    from eval.episodes import check_goal_image, goal_image
+    from eval.localise import LocalMetricLocaliser
+    from eval.oracle_graph import StateLocaliser
+    from eval.rollout_gif import RolloutRecorder
+
+    episodes = es.episodes[: cfg.episodes] if cfg.episodes else es.episodes
+    uses_gt = method.planner == "oracle" or models is None
+    representation = models.reps[method.representation] if method.representation else None
+    def build(models):
+        return make_planner(method.planner, models=None if method.planner == "oracle" else models,
+                            oracle_graph=oracle_graph, lookahead=cfg.lookahead, interp_step=cfg.interp_step,
+                            dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed, min_separation=cfg.min_separation,
+                            max_hops=cfg.max_hops, env=env, representation=representation, label=method.name)
+    planner = build(models)
+    localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
+    servo = make_servo(servo_name, inverse_path, cfg.device)
+    base = dict(base or {})
+    if cfg.cleanup and not uses_gt:  # practise on the clean-up episodes, drop the edges it got stuck on
+        from eval.cleanup import clean_up
+        step_change = image_step_change(ds) if step_change is None else step_change
+        models, base["cleanup"] = clean_up(env, ds, models, planner, localiser, servo, representation, cfg,
+                                           step_change, label=f"{method.name}/{servo_name}")
+        planner = build(models)
+        print(f"[closed loop] {method.name}/{servo_name} clean-up: {base['cleanup']}", flush=True)
+    escape = None
+    if cfg.escape:
+        step_change = image_step_change(ds) if step_change is None else step_change
+        escape = StuckEscape(planner, step_change, cfg.stuck_window, cfg.stuck_change)
+    out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
+    stem = result_stem(base["identity"]) if "identity" in base else f"{method.name.replace('/', '-')}--{servo_name}"
+    base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
+    records, n_derived = [], 0
+    copyable = derivable_episodes(derive[1], planner) if derive is not None and escape is None else {}
+    bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True,
+               position=bar_position, leave=bar_position == 0)
+    for k, ep in enumerate(bar):
+        src = copyable.get(ep.id) if k >= cfg.gifs else None
+        if src is not None:  # the escape-on rollout never detected a stuck window: the same rollout
+            records.append(derived_record(base, src, derive[0]))
+            n_derived += 1
+            continue
+        gimg = goal_images.get(ep.id) if goal_images is not None else None
+        if gimg is None:
+            gimg = goal_image(env, ep)
+            if goal_images is not None:
+                goal_images[ep.id] = gimg
+        match = check_goal_image(ep, gimg, es.task)
+        rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method.name}/{servo_name} ep{ep.id}") \
+            if k < cfg.gifs else None
+        r = rollout_episode(env, ds, ep, planner, localiser, servo, models=models, representation=representation,
+                            recorder=rec_gif, goal_img=gimg, escape=escape)
+        if rec_gif is not None:
+            rec_gif.save(out_dir / "gifs" / f"{stem}--ep{ep.id}.gif")
+        records.append({**base, "episode": ep.id, "goal_image_match": match, **r})
+        bar.set_postfix(success=f"{np.mean([x['success'] for x in records]):.2f}")
+    summary = {**base, **summarise(records), "config": asdict(cfg), "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    if derive is not None:
+        summary["derived"] = {"from": derive[0], "episodes": n_derived}
+        print(f"[closed loop] {method.name}/{servo_name}: {n_derived} of {len(records)} episodes taken from the "
+              f"escape-on result {derive[0]} (no stuck window detected there)", flush=True)
+    write_jsonl(out_dir / f"{stem}.jsonl", records)
+    atomic_write_json(out_dir / f"{stem}.summary.json", summary)
+    return records, summary
+
+
+# ---------------------------------------------------------------------------------------------
+# every job of a config
+EVAL_COST_VERSION = 2  # bumped by a change that makes an evaluation cheaper or costlier without changing its
+# records, so that bench/grid_time.py projects evaluations from the current cost (recorded in run_timings.json):
+# 2 = escape-off episodes copied from their escape-on twin where the escape never fired, goal images drawn
+# once per evaluation instead of once per job
+PARALLEL_MIN_EPISODES = 400  # auto --eval-workers: below this many episodes in all, one process (each process
+# loads the run itself, ~8 s of CPU measured, against ~0.25 s an episode)
+PARALLEL_MAX_FRAMES = 200_000  # auto --eval-workers: above this many frames, one process (each holds its own models)
+
+
+def eval_workers(cfg: ClosedLoopConfig, n_jobs: int, n_episodes: int, frames: int) -> int:
+    """How many processes evaluate: --eval-workers, or for 0 the CPU cores (at most one per job), one for a
+    short evaluation or a large data set."""
+    if cfg.eval_workers < 0:
+        raise ValueError(f"--eval-workers {cfg.eval_workers}: expected 0 (auto) or a number of processes")
+    if cfg.eval_workers:
+        return max(1, min(cfg.eval_workers, n_jobs))
+    if n_jobs * n_episodes < PARALLEL_MIN_EPISODES or frames > PARALLEL_MAX_FRAMES:
+        return 1
+    return max(1, min(os.cpu_count() or 1, n_jobs))
+
+
+def _eval_worker(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
+                 taken, position: int) -> None:
+    """One evaluation process: runs the jobs it takes first (`taken`: a shared flag per job)."""
+    def take(k: int) -> bool:
+        with taken.get_lock():
+            if taken[k]:
+                return False
+            taken[k] = 1
+            return True
+    evaluate(cfg, data, run, inverse_path, _take=take, _bar_position=position)
+
+
+def _evaluate_in_parallel(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
+                          n_jobs: int, workers: int) -> set[int]:
+    """Evaluate every job with `workers` spawned processes (each loads the data set and models itself);
+    the caller then reads the complete result files. Returns the indices of the jobs those processes
+    evaluated (the others were complete before). A failed process is an error naming it."""
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")  # no fork: torch, faiss and the renderer's GL context do not survive one
+    taken = ctx.Array("b", n_jobs)
+    procs = [ctx.Process(target=_eval_worker, args=(cfg, data, run, inverse_path, taken, w),
+                         name=f"closed-loop evaluation {w + 1}/{workers}") for w in range(workers)]
+    print(f"[closed loop] evaluating {n_jobs} jobs with {workers} processes", flush=True)
+    for pr in procs:
+        pr.start()
+    try:
+        for pr in procs:
+            pr.join()
+    finally:
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+    failed = [f"{pr.name} (exit {pr.exitcode})" for pr in procs if pr.exitcode != 0]
+    if failed:
+        raise SystemExit(f"error: {', '.join(failed)} failed (its message is above); complete result files are "
+                         f"kept and the next run resumes from them")
+    return {k for k in range(n_jobs) if taken[k]}
+
+
+def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: Path | None,
+             models=None, episode_set=None, _take=None, _bar_position: int = 0) -> list[dict]:
+    """Every job of cfg on the fixed episodes (`episode_set` overrides the task's committed set, for
+    tests); returns the summaries (reusing complete result files). With several --eval-workers (and no
+    `models` or `episode_set` given) the jobs are first run by that many processes.
+    `_take(k)`: in such a process, whether it takes job k (False: another one does); `_bar_position`:
+    that process's progress-bar row."""
+    import torch
+
+    import sim
+    from collect.dataset import open_dataset
+    from eval import episodes as E
+    from eval.models import load_run
+    from eval.oracle_graph import ground_truth_graph
+    from eval.representations import _data_fingerprint
+
+    check_escape(cfg.stuck_window, cfg.stuck_change)
+    torch.set_num_threads(cfg.eval_threads)
+    single_query_threads()
+    ds = open_dataset(data)
+    if ds.task != cfg.task:
+        raise SystemExit(f"error: {data} holds {ds.task!r}, not {cfg.task!r}")
+    all_jobs = jobs(cfg)
+    es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
+                                                                      progress=cfg.progress)
+    n = min(cfg.episodes or len(es.episodes), len(es.episodes))
+    fresh: set[int] = set()  # jobs this call's evaluation processes evaluated (their files are not "reused")
+    if _take is None and models is None and episode_set is None:
+        workers = eval_workers(cfg, len(all_jobs), n, len(ds))
+        if workers > 1:
+            fresh = _evaluate_in_parallel(cfg, data, run, inverse_path, len(all_jobs), workers)
+            cfg = dataclasses.replace(cfg, overwrite=False)  # what they wrote is read back, not redone
+    env = sim.make(cfg.task)
+    reps = representations_of(cfg)
+    if models is None and run is not None and (run / "graph.npz").exists():
+        models = load_run(run, ds, cfg.device, reps=reps, rep_configs=rep_configs(cfg))
+    if models is None and needs_run(cfg):
+        raise SystemExit(f"error: methods {[m.name for m, _ in all_jobs if m.uses_run_graph]} need a run folder "
+                         f"with graph.npz ({run})")
+    missing = [r for r in reps if models is not None and r not in models.reps]
+    if missing:
+        raise SystemExit(f"error: representations {missing} are not loaded in the run")
+    oracle_graph = None
+    if any(m.planner == "oracle" for m, _ in all_jobs) or models is None:
+        oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None)
+    inverse_sha = file_sha(inverse_path) if inverse_path else None
+    inverse_pairs = inverse_pair_range(inverse_path) if inverse_path else None
+    data_fp = _data_fingerprint(ds)
+    train_code = (getattr(models, "config", None) or {}).get("code_version") if models is not None else None
+    summaries, step_change = [], None
+    goal_images: dict[int, np.ndarray] = {}  # of `es`, drawn once for all its jobs
+    out_dir = Path(cfg.results) / cfg.task
+    job_cfg = cfg
+    for k, (method, servo) in enumerate(all_jobs):
+        cfg = job_cfg
+        if cfg.cleanup and (method.planner == "oracle" or models is None):
+            cfg = dataclasses.replace(cfg, cleanup=False)  # the ground-truth graph has nothing to clean
+        rep = models.reps[method.representation] if method.representation else None
+        ident = identity(cfg, method, servo, env, es, models, rep, inverse_sha, data_fp)
+        key = short_hash(ident)
+        base = {"identity": ident, "result_key": key, "task": cfg.task, "method": method.name,
+                "representation": method.representation, "planner": method.planner, "servo": servo,
+                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": settings_label(variant_label(models, rep, cfg.escape, cfg.cleanup), agent_settings(cfg),
+                                            ident["planner"]["settings"]),
+                "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
+                "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],
+                "agent_key": agent_key(cfg), "agent": agent_settings(cfg),
+                "code": {"train": (rep.identity.get("code_version") if rep is not None else None) or train_code,
+                         "eval": code_version()},
+                "code_version": code_version(),
+                "seeds": {"data": ds.meta.get("seed"), "train": cfg.seed,
+                          "local_metric": ((models.config or {}).get("seeds") or {}).get("local_metric")
+                          if models is not None else None,
+                          "representation": rep.identity.get("seed") if rep is not None else None},
+                "threads": {"train": (rep.identity.get("torch_threads") if rep is not None else None)
+                            or ((models.config or {}).get("torch_threads") if models is not None else None),
+                            "eval": cfg.eval_threads},
+                # the CPU and kernels of training and of this evaluation (numerics depend on them; not hashed)
+                "machine": {"train": (rep.identity.get("machine") if rep is not None else None)
+                            or ((models.config or {}).get("machine") if models is not None else None),
+                            "eval": machine_info()},
+                "train_seconds": rep.identity.get("train_seconds") if rep is not None else None,
+                "data": str(data), "data_frames": len(ds), "run": str(run) if run else None,
+                "variant": getattr(models, "variant", {}) if models is not None else {},
+                "inverse_model": str(inverse_path) if inverse_path and servo == "learned" else None,
+                "inverse_model_sha": inverse_sha if servo == "learned" else None,
+                "servo_pairs_k_max": inverse_pairs if servo == "learned" else None}
+        stem = result_stem(ident)
+        recs = None if cfg.overwrite else complete_result(out_dir / f"{stem}.jsonl", es, n, key)
+        if recs is not None:
+            if _take is None:
+                if k not in fresh:
+                    print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
+                summaries.append({**recs[0], **summarise(recs), "records": recs})
+            continue
+        if _take is not None and not _take(k):
+            continue  # another evaluation process has it
+        if cfg.escape and step_change is None:
+            step_change = image_step_change(ds)  # once for every job of this data set
+        derive = None
+        if not cfg.escape and not cfg.cleanup and cfg.derive_escape_off:
+            on_ident = identity(dataclasses.replace(cfg, escape=True), method, servo, env, es, models, rep,
+                                inverse_sha, data_fp)
+            on_key = short_hash(on_ident)
+            on_recs = complete_result(out_dir / f"{result_stem(on_ident)}.jsonl", es, n, on_key)
+            derive = (on_key, on_recs) if on_recs is not None else None
+        recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,
+                                     inverse_path if servo == "learned" else None, out_dir, base, step_change,
+                                     bar_position=_bar_position, derive=derive, goal_images=goal_images)
+        summaries.append({**summary, "records": recs})
+    env.close()
+    return summaries
