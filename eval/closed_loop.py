@@ -1,7 +1,7 @@
 """Closed-loop evaluation: reach goal images with a planner over the data set's graph and a servo.
 
-    python eval/closed_loop.py                     # the main job: small end-to-end benchmark on pointmass-open
-    python eval/closed_loop.py --task pointmass-cmaze --data DIR --run RUN --seed 1
+    python eval/closed_loop.py                     # the main job: small end-to-end benchmark on pointmass-cmaze
+    python eval/closed_loop.py --task pointmass-open --data DIR --run RUN --seed 1
     python eval/closed_loop.py --methods oracle random --servos oracle --no-prepare --data DIR
 
 Each decision step (docs/EVAL.md): localise the current image on the run's graph (local-metric encoder →

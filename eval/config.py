@@ -14,11 +14,11 @@ from eval.methods import DEFAULT_METHODS
 @dataclass
 class ClosedLoopConfig:
     """Closed-loop evaluation of methods (representation/planner, or a reference planner) × servos on a
-    task's fixed evaluation episodes. With no arguments: the main job (pointmass-open; collects and
+    task's fixed evaluation episodes. With no arguments: the main job (pointmass-cmaze; collects and
     trains what is missing)."""
 
-    task: str = "pointmass-open"
-    """task id"""
+    task: str = "pointmass-cmaze"
+    """task id; the main job's is the C-maze, whose wall a plan has to go round"""
     data: Path | None = None
     """data-set folder (default: data/<task>-n<frames>-s<data-seed>, collected when missing); a --data that
     holds no data set is an error unless --collect-missing"""

@@ -284,8 +284,8 @@ def _run_cli(args, timeout=900):
 
 def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):
     res = tmp_path / "results"
-    out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
-                    "--data", str(open_ds.root), "--results", str(res), "--gifs", "1", "--no-progress"])
+    out = _run_cli(["--task", "pointmass-open", "--methods", "oracle", "random", "--servos", "oracle", "--references",
+                    "--no-prepare", "--data", str(open_ds.root), "--results", str(res), "--gifs", "1", "--no-progress"])
     files = {m: next((res / "pointmass-open").glob(f"{m}--oracle--*.jsonl")) for m in ("oracle", "random")}
     recs = {m: [json.loads(l) for l in p.read_text().splitlines()] for m, p in files.items()}
     assert len(recs["oracle"]) == 100
@@ -304,8 +304,9 @@ def test_oracle_reaches_95_percent_and_random_is_far_below(open_ds, tmp_path):
     assert (res / "pointmass-open" / "gifs" / f"{files['oracle'].stem}--ep0.gif").stat().st_size > 1000
     assert "| oracle | oracle |" in out.stdout
     # a second call reuses the complete result files
-    again = _run_cli(["--methods", "oracle", "--servos", "oracle", "--references", "--no-prepare",
-                      "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--no-progress"])
+    again = _run_cli(["--task", "pointmass-open", "--methods", "oracle", "--servos", "oracle", "--references",
+                      "--no-prepare", "--data", str(open_ds.root), "--results", str(res), "--gifs", "0",
+                      "--no-progress"])
     assert "reusing it" in again.stdout
 
 
@@ -319,9 +320,9 @@ def test_evaluation_processes_write_the_same_records_as_one(open_ds, tmp_path):
     got = {}
     for w in (1, 2):
         res = tmp_path / f"w{w}"
-        out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
-                        "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--episodes", "12",
-                        "--no-progress", "--eval-workers", str(w)])
+        out = _run_cli(["--task", "pointmass-open", "--methods", "oracle", "random", "--servos", "oracle",
+                        "--references", "--no-prepare", "--data", str(open_ds.root), "--results", str(res),
+                        "--gifs", "0", "--episodes", "12", "--no-progress", "--eval-workers", str(w)])
         assert ("with 2 processes" in out.stdout) == (w == 2), out.stdout[-2000:]
         assert "reusing it" not in out.stdout  # what its processes just wrote is not reported as reused
         files = sorted((res / "pointmass-open").glob("*.jsonl"))
@@ -335,9 +336,9 @@ def test_evaluation_processes_write_the_same_records_as_one(open_ds, tmp_path):
     res = tmp_path / "w2"
     (gone,) = (res / "pointmass-open").glob("random--*.jsonl")
     gone.unlink()
-    out = _run_cli(["--methods", "oracle", "random", "--servos", "oracle", "--references", "--no-prepare",
-                    "--data", str(open_ds.root), "--results", str(res), "--gifs", "0", "--episodes", "12",
-                    "--no-progress", "--eval-workers", "2"])
+    out = _run_cli(["--task", "pointmass-open", "--methods", "oracle", "random", "--servos", "oracle", "--references",
+                    "--no-prepare", "--data", str(open_ds.root), "--results", str(res), "--gifs", "0",
+                    "--episodes", "12", "--no-progress", "--eval-workers", "2"])
     reused = [l for l in out.stdout.splitlines() if "reusing it" in l]
     assert len(reused) == 1 and "/oracle--" in reused[0], reused
     assert [json.loads(l) for l in gone.read_text().splitlines()] and \
@@ -399,7 +400,8 @@ def test_learned_planners_with_fake_run_and_oracle_servo(open_ds, tmp_path):
     env = sim.make("pointmass-open")
     models = fake_run(env, open_ds)
     cfg = ClosedLoopConfig(methods=("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy"), servos=("oracle",),
-                           references=(), episodes=25, results=tmp_path, gifs=0, progress=False, name="fake")
+                           task="pointmass-open", references=(), episodes=25, results=tmp_path, gifs=0, progress=False,
+                           name="fake")
     out = {s["method"]: s for s in evaluate(cfg, open_ds.root, None, None, models=models)}
     for m in ("plan2vec/greedy", "plan2vec/interp", "dijkstra", "vae/greedy"):
         assert out[m]["success"] >= 0.9, (m, out[m]["success"])
@@ -464,8 +466,8 @@ def test_end_to_end_cli_on_a_tiny_data_set(tmp_path):
     """Collect, train (tiny budgets), train the inverse model, evaluate every method: the files and
     fields the leaderboard needs exist, every record names its servo, timings are recorded."""
     res = tmp_path / "results"
-    out = _run_cli(["--data", str(tmp_path / "data"), "--collect-missing", "--frames", "1500",
-                    "--run", str(tmp_path / "run"),
+    out = _run_cli(["--task", "pointmass-open", "--data", str(tmp_path / "data"), "--collect-missing", "--frames",
+                    "1500", "--run", str(tmp_path / "run"),
                     "--train-args=--local-metric.steps 60 --vi.updates 50 --no-figures", "--rep-args", "vae=--steps 20",
                     "--inverse.steps", "40", "--episodes", "2", "--gifs", "1", "--results", str(res), "--no-progress",
                     "--eval-workers", "2"],  # the trained models load in each evaluation process

@@ -27,9 +27,9 @@ TINY_TRAIN = "--local-metric.steps 60 --vi.updates 40 --no-figures"
 def tiny(tmp_path_factory):
     """A 1500-frame pointmass-open data set and a graph run trained with tiny budgets (in-process)."""
     root = tmp_path_factory.mktemp("reg")
-    cfg = ClosedLoopConfig(data=root / "data", collect_missing=True, frames=1500, run=root / "run",
-                           methods=("plan2vec/greedy",), servos=("oracle",), references=(), train_args=TINY_TRAIN,
-                           progress=False, threads=1)
+    cfg = ClosedLoopConfig(task="pointmass-open", data=root / "data", collect_missing=True, frames=1500,
+                           run=root / "run", methods=("plan2vec/greedy",), servos=("oracle",), references=(),
+                           train_args=TINY_TRAIN, progress=False, threads=1)
     data, run, _, _ = prepare(cfg)
     return root, data, run
 
@@ -84,13 +84,13 @@ def test_changing_the_success_radius_changes_the_identity():
     stuck-escape setting gives another protocol hash, so another file and another row."""
     env = sim.make("pointmass-open")
     es = E.load("pointmass-open")
-    cfg = ClosedLoopConfig()
+    cfg = ClosedLoopConfig(task="pointmass-open")
     m = Method(None, "dijkstra")
     a = identity(cfg, m, "oracle", env, es, None, None, None, "d")
     env.success_threshold = 0.05
     b = identity(cfg, m, "oracle", env, es, None, None, None, "d")
     env.success_threshold = 0.04
-    c = identity(ClosedLoopConfig(stuck_window=4), m, "oracle", env, es, None, None, None, "d")
+    c = identity(ClosedLoopConfig(task="pointmass-open", stuck_window=4), m, "oracle", env, es, None, None, None, "d")
     d = identity(cfg, m, "learned", env, es, None, None, "sha-one", "d")
     e = identity(cfg, m, "learned", env, es, None, None, "sha-two", "d")  # a retrained inverse model
     assert len({short_hash(x) for x in (a, b, c, d, e)}) == 5
@@ -105,9 +105,9 @@ def test_outside_method_in_one_file_trains_evaluates_and_appears_in_the_leaderbo
     outside.parent.mkdir()
     shutil.copy(ROOT / "examples" / "pixel_pca.py", outside)
     res = tmp_path / "res"
-    r = _cli(["--data", str(data), "--run", str(run), "--representation", f"{outside}:PixelPCA",
-              "--methods", "dijkstra", "--servos", "oracle", "--references", "--episodes", "3", "--gifs", "0",
-              "--results", str(res), "--no-progress", "--threads", "1"])
+    r = _cli(["--task", "pointmass-open", "--data", str(data), "--run", str(run), "--representation",
+              f"{outside}:PixelPCA", "--methods", "dijkstra", "--servos", "oracle", "--references", "--episodes", "3",
+              "--gifs", "0", "--results", str(res), "--no-progress", "--threads", "1"])
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "| pixel-pca/greedy | oracle |" in r.stdout and "| pixel-pca/interp | oracle |" in r.stdout
     folder = next((run / "reps").glob("pixel-pca-*-s0"))
@@ -168,8 +168,8 @@ def test_bad_methods_are_one_error_line_and_nothing_is_written(tiny, tmp_path, a
     res = tmp_path / "res"
     before = sorted(p.name for p in (run / "reps").glob("*")) if (run / "reps").exists() else []
     methods = [] if "--methods" in args else ["--methods", "dijkstra"]  # only the outside method trains
-    r = _cli(["--data", str(data), "--run", str(run), "--servos", "oracle", "--references", "--episodes", "1",
-              "--results", str(res), "--no-progress"] + methods + [a.format(bad=bad) for a in args])
+    r = _cli(["--task", "pointmass-open", "--data", str(data), "--run", str(run), "--servos", "oracle", "--references",
+              "--episodes", "1", "--results", str(res), "--no-progress"] + methods + [a.format(bad=bad) for a in args])
     assert r.returncode != 0
     err = [l for l in r.stderr.splitlines() if l.startswith("error:")]
     assert len(err) == 1 and what in err[0], r.stderr[-1500:]
@@ -195,8 +195,8 @@ def test_a_truncated_checkpoint_is_one_error_line(tiny, tmp_path):
     shutil.copytree(run, cut, ignore=shutil.ignore_patterns("reps", "eval_cache"))
     blob = (cut / "local_metric.pt").read_bytes()
     (cut / "local_metric.pt").write_bytes(blob[: len(blob) // 3])
-    r = _cli(["--data", str(data), "--run", str(cut), "--methods", "dijkstra", "--servos", "oracle",
-              "--references", "--episodes", "1", "--results", str(tmp_path / "res"), "--no-progress"])
+    r = _cli(["--task", "pointmass-open", "--data", str(data), "--run", str(cut), "--methods", "dijkstra", "--servos",
+              "oracle", "--references", "--episodes", "1", "--results", str(tmp_path / "res"), "--no-progress"])
     assert r.returncode != 0 and "Traceback" not in r.stderr
     err = [l for l in r.stderr.splitlines() if l.startswith("error:")]
     assert len(err) == 1 and "local_metric.pt" in err[0] and "train" in err[0], r.stderr[-1500:]
