@@ -24,7 +24,7 @@ def row_ablation(rec: dict) -> str:
     `--dijkstra-weight hops`, ...) appended: one default row per (task, data-set size, method, servo), and a
     setting variant is an ablation row named by its setting (records written before the label carried the
     settings get them here)."""
-    from eval.closed_loop import setting_diffs
+    from eval.jobs import setting_diffs
     label = rec.get("ablation", "default")
     planner = ((rec.get("identity") or {}).get("planner") or {}).get("settings") or {}
     have = label.split("-")

@@ -360,7 +360,8 @@ def _run_job(cl, threads: int | None = None, after=None) -> dict:
     waited for (Ray passes it once that job is done) and is not used."""
     import dataclasses
 
-    from eval.closed_loop import evaluate, prepare
+    from eval.closed_loop import prepare
+    from eval.evaluation import evaluate
 
     t0 = time.time()
     if threads is not None:
@@ -526,7 +527,7 @@ def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardCo
     timing of each job over all runs, and `total_s` = the sum of the runs' wall times."""
     import os
 
-    from eval.closed_loop import EVAL_COST_VERSION
+    from eval.evaluation import EVAL_COST_VERSION
     run = {"total_s": round(seconds, 1), "jobs": timings, "config": asdict(cfg), "cpu_count": os.cpu_count(),
            "eval_cost_version": EVAL_COST_VERSION,
            "eval_processes": (cfg.eval_workers or os.cpu_count() or 1) if cfg.backend == "local" else cfg.job_cpus,
