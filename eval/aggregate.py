@@ -36,14 +36,15 @@ def row_ablation(rec: dict) -> str:
 
 
 def row_key(rec: dict) -> tuple:
-    """What makes two results one row (differing only in seed): read from the record's identity, and the
-    data-set size (a method at 100k and at 1M frames is two rows)."""
+    """What makes two results one row (differing only in seed): read from the record's identity, the
+    data-set size (a method at 100k and at 1M frames is two rows) and, for the learned servo, the range of
+    its inverse model's training pairs (a row made with an earlier servo is not pooled with a re-run)."""
     ident = rec.get("identity") or {}
     rep = ident.get("representation") or {}
     return (rec["task"], rec["method"], rec["servo"], row_ablation(rec), rep.get("config_hash"),
             json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
             rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"),
-            rec.get("data_frames"))
+            rec.get("data_frames"), servo_pairs(rec))
 
 
 def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
@@ -87,7 +88,7 @@ def _sorted_set(values) -> list:
 
 
 def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict:
-    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set, _frames = key
+    task, method, servo, ablation, cfg_hash, planner_settings, proto, ep_fp, ep_set, _frames, _pairs = key
     seeds = sorted(by_seed)
     allrecs = [r for s in seeds for r in by_seed[s]]
     r0 = allrecs[0]
@@ -149,21 +150,27 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
     # a method with several rows (other representation configs) is compared row by row, never pooled
     groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
     for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
-        task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames = key
-        if sv == servo and abl == "default" and ep_set == "test":
-            groups[(task, proto, fp, frames)][method].append((str(cfg_hash), by_seed))
+        task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames, pairs = key
+        if sv == servo and abl == "default" and ep_set == "test":  # only rows of one servo version pair
+            groups[(task, proto, fp, frames, pairs)][method].append((str(cfg_hash), by_seed))
+    versions = defaultdict(set)  # (task, frames): the servo versions of its rows
+    for task, _, _, frames, k in groups:
+        versions[(task, frames)].add(k)
     out = []
     pairs = [(g, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
              for ca, A in methods.get(a_method, []) for b in others for cb, B in methods.get(b, [])]
-    for (task, proto, fp, frames), ca, A, b, cb, B in pairs:
-        several_a = len(groups[(task, proto, fp, frames)][a_method]) > 1
-        several_b = len(groups[(task, proto, fp, frames)][b]) > 1
+    for (task, proto, fp, frames, k), ca, A, b, cb, B in pairs:
+        several_a = len(groups[(task, proto, fp, frames, k)][a_method]) > 1
+        several_b = len(groups[(task, proto, fp, frames, k)][b]) > 1
         seeds = sorted(set(A) & set(B))
         if not seeds:
             continue
-        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else ""),
+        tag = f" (servo pairs k ≤ {k})" if len(versions[(task, frames)]) > 1 and k is not None else ""
+        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else "") + tag,
                "b": b + (f" (config {cb[:8]})" if several_b else ""), "servo": servo, "seeds": seeds,
                "protocol_hash": proto, "data_frames": frames}
+        if tag:  # only where a task holds rows of two servo versions (the others' JSON stays as it was)
+            row["servo_pairs_k_max"] = k
         for m in ("success", "spl"):
             diffs = []
             for sd in seeds:

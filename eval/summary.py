@@ -109,7 +109,8 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
                 if not rs:
                     cells.append(None)
                     continue
-                r = max(rs, key=lambda q: len(q["seeds"]))  # one default row per column: the test says so
+                # one default row per column and servo version: the current servo's where it has run
+                r = max(rs, key=lambda q: (servo_cell(q) == "learned", len(q["seeds"])))
                 mean = r["success"]["mean"]
                 text = fmt_ci(r["success"], pct=True)
                 if list(r["seeds"]) != c.seeds:
@@ -131,13 +132,23 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
         for b in baselines:
             cells = []
             for c in t.columns:
-                v = next((x for x in comps if x["b"] == b and x["task"] == c.task and x["data_frames"] == c.frames), None)
-                if v is None:
+                cands = [x for x in comps if x["b"] == b and x["task"] == c.task and x["data_frames"] == c.frames]
+                if not cands:
                     cells.append(None)
                     continue
+                p2v = dict(t.rows).get("plan2vec/greedy")
+                col_stale = bool(p2v and p2v[ckeys.index((c.task, c.frames))]
+                                 and p2v[ckeys.index((c.task, c.frames))].stale)
+
+                def stale(x, task=c.task, col_stale=col_stale) -> bool:
+                    from eval.inverse_model import default_k_max
+                    k = x.get("servo_pairs_k_max")  # set only where a task holds two servo versions
+                    return col_stale if k is None else k != default_k_max(task)
+                v = min(cands, key=stale)  # the current servo's comparison where there is one
                 s = v["success"]
-                cells.append(Cell(f"{s['mean']:+.0f} [{s['lo']:+.0f}, {s['hi']:+.0f}] {v['verdict']}",
-                                  float(s["mean"]), bold=v["verdict"] in ("ahead", "behind")))
+                mark = STALE if stale(v) else ""
+                cells.append(Cell(f"{s['mean']:+.0f} [{s['lo']:+.0f}, {s['hi']:+.0f}] {v['verdict']}{mark}",
+                                  float(s["mean"]), bold=v["verdict"] in ("ahead", "behind"), stale=bool(mark)))
             t.verdicts.append((b, cells))
     return out
 

@@ -93,7 +93,7 @@ def row_key_of(row: dict) -> tuple:
     return (row["task"], row["method"], row["servo"], row.get("ablation", "default"),
             row.get("representation_config_hash"), json.dumps(row.get("planner_settings") or {}, sort_keys=True),
             row.get("protocol_hash"), row.get("episodes_fingerprint"), row.get("episode_set", "test"),
-            (row.get("data_frames") or [None])[0])
+            (row.get("data_frames") or [None])[0], (row.get("servo_pairs_k_max") or [None])[0])
 
 
 def result_files(results: Path) -> dict[str, Path]:

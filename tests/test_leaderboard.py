@@ -433,7 +433,9 @@ def test_the_committed_leaderboard_has_one_default_row_per_method_servo_and_size
     for r in rows:
         if r["ablation"] != "default":
             continue
-        k = (r["task"], r["episode_set"], tuple(r["data_frames"]), r["method"], r["servo"])
+        # the servo: its name and, for the learned one, its version (the inverse model's pair range)
+        k = (r["task"], r["episode_set"], tuple(r["data_frames"]), r["method"], r["servo"],
+             tuple(r.get("servo_pairs_k_max") or ()))
         assert k not in seen, f"two default rows for {k}"
         seen[k] = r
     assert seen
@@ -448,3 +450,37 @@ def test_the_readme_is_short_and_quotes_no_measured_percentage_outside_its_gener
     outside = summary.replace_block(text, "")
     hits = re.findall(r"[^\n]*\d\s?%[^\n]*", outside)
     assert not hits, f"README.md quotes measured percentages outside its generated block: {hits}"
+
+
+def test_a_re_run_with_the_current_servo_is_its_own_row_and_pairs_only_with_its_version(tmp_path):
+    """Rows made with an earlier servo (inverse model on pairs k ≤ 4) and re-runs with the current one
+    (k ≤ 2) are two rows; a paired verdict never mixes the two; the summary shows the current row and marks
+    a verdict it can only take from the earlier version."""
+    from eval import summary
+    from eval.leaderboard import aggregate, comparisons
+    rng = np.random.default_rng(0)
+    old = lambda recs: [{**r, "servo_pairs_k_max": 4} for r in recs]
+    for seed in (0, 1):
+        d = tmp_path / "pointmass-cmaze"
+        write_jsonl(d / f"p2v-old{seed}.jsonl", old(_records("pointmass-cmaze", "plan2vec/greedy", "learned", seed,
+                                                                 [True] * 15 + [False] * 5, rng)))
+        write_jsonl(d / f"hilp-old{seed}.jsonl", old(_records("pointmass-cmaze", "hilp/greedy", "learned", seed,
+                                                                  [True] * 10 + [False] * 10, rng)))
+        write_jsonl(d / f"p2v-new{seed}.jsonl", _records("pointmass-cmaze", "plan2vec/greedy", "learned", seed,
+                                                         [True] * 20, rng))
+        write_jsonl(d / f"lm-new{seed}.jsonl", _records("pointmass-cmaze", "local-metric/greedy", "learned", seed,
+                                                        [False] * 20, rng))
+    rows = aggregate(tmp_path, n_boot=200)
+    p2v = sorted((r["servo_pairs_k_max"], r["success"]["mean"]) for r in rows if r["method"] == "plan2vec/greedy")
+    assert p2v == [([2], 1.0), ([4], 0.75)]
+    comps = comparisons(tmp_path, n_boot=200)
+    got = {(c["a"], c["b"]): c["success"]["mean"] for c in comps}
+    assert got == {("plan2vec/greedy (servo pairs k ≤ 4)", "hilp/greedy"): 25.0,  # old vs old
+                   ("plan2vec/greedy (servo pairs k ≤ 2)", "local-metric/greedy"): 100.0}  # new vs new
+    (tier,) = summary.tiers(rows, comps)
+    cells = dict(tier.rows)
+    assert cells["plan2vec/greedy"][0].text == "100 [100, 100]" and not cells["plan2vec/greedy"][0].stale
+    assert cells["hilp/greedy"][0].stale and cells["hilp/greedy"][0].text.endswith(summary.STALE)
+    verdicts = {b: c[0] for b, c in tier.verdicts}
+    assert verdicts["hilp/greedy"].stale and verdicts["hilp/greedy"].text.startswith("+25 [")
+    assert not verdicts["local-metric/greedy"].stale
