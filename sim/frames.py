@@ -83,7 +83,13 @@ def main(argv=None) -> list[Path]:
     ap.add_argument("--out", type=Path, default=Path("docs/img"), help="folder for tasks/<task>.png and tasks.png")
     ap.add_argument("--tasks", nargs="*", default=None, help="task ids (default: every registered task)")
     a = ap.parse_args(argv)
-    paths = write(a.out, a.tasks)
+    from sim.registry import UnknownTaskError, task_info
+    try:
+        for t in a.tasks or ():
+            task_info(t)  # before anything is rendered or written
+        paths = write(a.out, a.tasks)
+    except (UnknownTaskError, OSError) as e:
+        raise SystemExit(f"error: {e}")
     for p in paths:
         print(p)
     return paths

@@ -98,3 +98,12 @@ def test_data_flows_one_way():
     wrong = sorted(f"{m} imports {t}" for m, ts in import_graph().items() for t in ts
                    if rank[t.split(".")[0]] > rank[m.split(".")[0]])
     assert not wrong, "a lower folder imports a higher one (sim → collect → plan2vec → eval): " + "; ".join(wrong)
+
+
+def test_the_frame_renderer_names_an_unknown_task_in_one_error_line(tmp_path):
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "sim.frames", "--out", str(tmp_path), "--tasks", "nope"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and r.stderr.strip().splitlines()[-1].startswith("error: unknown task 'nope'")
+    assert not any(tmp_path.iterdir())  # nothing written
