@@ -7,7 +7,8 @@ Each stage runs as its own process, as a user would type it (the commands are in
 - collect:  `python collect/pointmass.py --task T --n N --workers W --out DATA --seed S`
 - train:    `python -m plan2vec.train --data DATA --out RUN --seed S --threads W --graph.index I`
             (local metric → graph → planning game + value iteration; its sub-stage seconds come from
-            RUN/summary.json; I = `hnsw` from `--hnsw-from` frames up, else the exact `flat` index)
+            RUN/summary.json; I = `hnsw` from `--hnsw-from` nodes up, else the exact `flat` index; the
+            graph holds at most plan2vec.graph.NODE_CAP nodes, so a 1M-frame run uses `flat`)
 - inverse:  `python -m eval.inverse_model --data DATA --out RUN` (the learned servo)
 - evaluate: `python eval/closed_loop.py --task T --data DATA --run RUN --methods ... --servos learned oracle`
             on the task's test episodes (per decision: planning and localisation time from the records)
@@ -165,7 +166,8 @@ def run_size(args, frames: int) -> dict:
     rec.update({"task": task, "frames": frames, "seed": seed, "workers": w, "cpus": os.cpu_count(),
                 "data": str(data.relative_to(ROOT)), "run": str(run.relative_to(ROOT))})
     rec.setdefault("stages", {})
-    index = "hnsw" if frames >= args.hnsw_from else "flat"
+    from plan2vec.graph import NODE_CAP
+    index = "hnsw" if min(frames, NODE_CAP) >= args.hnsw_from else "flat"  # the graph has at most NODE_CAP nodes
     py = sys.executable
     cmds = {
         "collect": [py, "collect/pointmass.py", "--task", task, "--n", str(frames), "--workers", str(w),
@@ -291,7 +293,8 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2, help="collection workers and torch threads of every stage")
     ap.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
-    ap.add_argument("--hnsw-from", type=int, default=200_000, help="graph index: hnsw from this many frames up")
+    ap.add_argument("--hnsw-from", type=int, default=200_000,
+                    help="graph index: hnsw from this many nodes up (the graph's nodes are capped at plan2vec.graph.NODE_CAP)")
     ap.add_argument("--train-args", default="", help="extra arguments of `python -m plan2vec.train`, one string")
     ap.add_argument("--results", default="results", help="results root of the evaluation stage")
     ap.add_argument("--sample-s", type=float, default=0.2, help="seconds between samples of the tree's RSS")

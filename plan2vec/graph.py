@@ -9,6 +9,9 @@ held out; `Graph.frames` maps node id → global frame index). Edges, symmetric,
 After symmetrising, a pair's value is the smaller of its two f (h is symmetric, so they agree up to
 rounding); values are floored at EDGE_FLOOR so near-duplicate frames stay edges in a sparse matrix.
 
+Node cap: above `max_nodes` training frames (default 100k), the nodes are whole episodes evenly spaced
+over the data set, up to the cap (`cap_nodes`); a 1M-frame data set gives a graph of 100k nodes.
+
 Note: with fixed k, the reach of the candidate search (the k-th nearest node) shrinks as the data grow
 denser; raise --k with the data-set size to keep hop lengths (see graph_report's edge lengths).
 
@@ -28,6 +31,7 @@ from scipy import sparse
 from collect import atomic
 
 EDGE_FLOOR = 1e-6
+NODE_CAP = 100_000  # GraphConfig.max_nodes' default: a 100k-frame data set (90k training frames) is not capped
 FORMAT_VERSION = 1
 
 
@@ -106,6 +110,12 @@ class GraphConfig:
 
     split: Literal["train", "val", "all"] = "train"
     """which frames become nodes"""
+    max_nodes: int | None = NODE_CAP
+    """at most this many nodes (None or 0: every frame of the split). Above it, whole episodes of the
+    split, evenly spaced over the data set (`cap_nodes`): the graph keeps the data's resolution and its
+    temporal edges, and value iteration a graph of the size its budget was chosen on (at 900k nodes φ's
+    graph planning success fell to 0.35 with three times the updates, leaderboard/scale/vi_budget.md). The
+    local metric and the servo still learn from every frame"""
     k: int = 64
     """candidates per node: the k best under f among the nearest nodes in the embedding e"""
     oversample: float = 2.0
@@ -280,6 +290,29 @@ def temporal_pairs(frames: np.ndarray, episode: np.ndarray, step: np.ndarray) ->
     return a[ok], b[ok]
 
 
+def cap_nodes(frames: np.ndarray, episode: np.ndarray, max_nodes: int | None) -> np.ndarray:
+    """The frames of whole episodes, evenly spaced over the episodes (in frame order), at most `max_nodes`
+    frames in all; `frames` unchanged when they are that few already (or `max_nodes` is None or 0)."""
+    frames, episode = np.asarray(frames, np.int64), np.asarray(episode)
+    if max_nodes is not None and max_nodes < 0:
+        raise ValueError(f"max_nodes must be >= 0 (0 or None: no cap), got {max_nodes}")
+    if not max_nodes or len(frames) <= max_nodes:
+        return frames
+    order = np.argsort(frames, kind="stable")
+    frames, episode = frames[order], episode[order]
+    starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
+    lengths = np.diff(np.r_[starts, len(frames)])
+    n_keep = max(1, int(max_nodes // lengths.mean()))
+    pick = np.unique(np.floor(np.arange(n_keep) * (len(starts) / n_keep)).astype(np.int64))
+    pick = pick[np.cumsum(lengths[pick]) <= max_nodes]  # unequal episodes: drop the last ones over the cap
+    if len(pick) == 0:
+        raise ValueError(f"max_nodes={max_nodes} is smaller than one episode ({int(lengths.min())} frames)")
+    keep = np.zeros(len(frames), bool)
+    for i in pick:
+        keep[starts[i]:starts[i] + lengths[i]] = True
+    return frames[keep]
+
+
 def assemble(n: int, rows, cols, vals, temporal_flags) -> tuple[sparse.csr_matrix, np.ndarray]:
     """Symmetric CSR from directed pairs: duplicates keep the smallest value, temporal flags are OR-ed,
     self-loops dropped. Returns (adj, temporal aligned with adj.data)."""
@@ -360,7 +393,8 @@ def build_graph(ds, local_metric, cfg: GraphConfig | None = None, progress: bool
     timings = timings if timings is not None else {}
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    frames = ds.frames(cfg.split)
+    split_frames = ds.frames(cfg.split)
+    frames = cap_nodes(split_frames, ds.episode_id[split_frames], cfg.max_nodes)
     obs = dataset_observations(ds, local_metric.obs_kind)
     t0 = time.time()
     emb = local_metric.encode(_Rows(obs, frames), batch_size=cfg.batch_size, progress=progress, desc="graph: encode nodes")
@@ -369,6 +403,7 @@ def build_graph(ds, local_metric, cfg: GraphConfig | None = None, progress: bool
                                     cfg, timings)
     g.params["data"] = str(ds.root)
     g.params["obs"] = local_metric.obs_kind
+    g.params["split_frames"] = int(len(split_frames))  # the split's frames; n_nodes of them are nodes
     return g
 
 

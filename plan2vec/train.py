@@ -65,7 +65,8 @@ class ValueIterationConfig:
     `budget_updates(nodes)` = 8000 × max(1, round(√(nodes / 90 000))): 8000 up to 200k nodes (binary and
     local-metric costs converge in ~2000 on the point-mass rooms, metric (gt) costs need ~7000, the 90k-node
     medium maze levels off between 4000 and 8000: leaderboard/scale/vi_budget.md), 24 000 at 900k
-    (docs/PLAN2VEC_FIGURES.md, "Value iteration at scale")"""
+    (docs/PLAN2VEC_FIGURES.md, "Value iteration at scale"). The graph has at most 100k nodes by default
+    (--graph.max-nodes), so the rule gives 8000 unless the cap is lifted"""
     updates_per_epoch: int = 10
     """gradient steps per epoch; the node-latent cache is refreshed and new games played every epoch
     (values propagate about one hop per refresh, so short epochs converge in fewer gradient steps)"""

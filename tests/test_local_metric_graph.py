@@ -10,8 +10,8 @@ import pytest
 
 from collect.core import CollectConfig, collect
 from collect.dataset import open_dataset
-from plan2vec.graph import (Graph, GraphConfig, NeighbourIndex, assemble, build_graph, graph_report, n_search,
-                            rescore)
+from plan2vec.graph import (Graph, GraphConfig, NeighbourIndex, assemble, build_graph, cap_nodes, graph_report,
+                            n_search, rescore)
 from plan2vec.local_metric import (FAR, NEIGHBOUR, SAME, LocalMetric, LocalMetricConfig, pair_labels,
                                    train_local_metric)
 from plan2vec.vae import VAE, VAEConfig, train_vae
@@ -107,6 +107,34 @@ def test_graph_save_load_round_trip(image_graph, tmp_path):
     i = int(np.argmax(g.degrees()))
     np.testing.assert_array_equal(g.neighbours(i), h.neighbours(i))
     assert h.node_of_frame(g.frames[[5, 7]]).tolist() == [5, 7]
+
+
+def test_node_cap_keeps_whole_episodes_evenly_spaced():
+    episode = np.repeat(np.arange(20), 50)  # 20 episodes of 50 frames
+    frames = np.arange(1000)
+    kept = cap_nodes(frames, episode, 240)  # room for 4 episodes of 50
+    assert len(kept) == 200
+    eps = np.unique(episode[kept])
+    assert eps.tolist() == [0, 5, 10, 15]  # spread over the data set, not its first episodes
+    assert all((episode[kept] == e).sum() == 50 for e in eps)  # whole episodes: their temporal edges stay
+    np.testing.assert_array_equal(cap_nodes(frames, episode, 1000), frames)  # at or under the cap: unchanged
+    np.testing.assert_array_equal(cap_nodes(frames, episode, None), frames)
+    # unequal episodes: never over the cap
+    ep2 = np.repeat(np.arange(6), [10, 90, 10, 90, 10, 90])
+    assert len(cap_nodes(np.arange(300), ep2, 120)) <= 120
+    with pytest.raises(ValueError, match="smaller than one episode"):
+        cap_nodes(frames, episode, 30)
+    with pytest.raises(ValueError, match="max_nodes must be >= 0"):
+        cap_nodes(frames, episode, -1)
+
+
+def test_capped_graph_is_built_on_the_kept_episodes(small_ds, image_metric):
+    train = small_ds.frames("train")
+    g = build_graph(small_ds, image_metric[0], GraphConfig(max_nodes=len(train) // 2))
+    assert 0.35 * len(train) <= len(g.frames) <= len(train) // 2, (len(g.frames), len(train))
+    np.testing.assert_array_equal(g.frames, cap_nodes(train, small_ds.episode_id[train], len(train) // 2))
+    assert g.params["split_frames"] == len(train) and g.params["n_nodes"] == len(g.frames)
+    assert g.temporal.sum() >= len(g.frames)  # consecutive kept frames keep their temporal edges
 
 
 def test_temporal_edges_and_assembly():
