@@ -75,6 +75,12 @@ class ClosedLoopConfig:
     move (the median local metric f — ground truth: state distance — over consecutive-frame edges)"""
     max_hops: int = 8
     """most hops chained per decision"""
+    lrta: bool = False
+    """greedy planners learn V as they go (LRTA*, Korf 1990): each decision raises V(current) to one hop
+    (the median latent length of a graph edge) plus the smallest V among its neighbours, for the rest of
+    the episode. A memoryless greedy walk oscillates in a local minimum of V until the budget ends; this
+    one fills the minimum and walks out (on a finite graph it reaches a reachable goal). In the protocol
+    (and a row's label) only when on"""
     escape: bool = True
     """stuck escape: when the image has not changed over `stuck_window` decisions, the waypoints chosen in
     that window are banned for the rest of the episode and the planner picks another way (a servo pinned at

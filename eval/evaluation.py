@@ -54,7 +54,8 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
         return make_planner(method.planner, models=None if method.planner == "oracle" else models,
                             oracle_graph=oracle_graph, lookahead=cfg.lookahead, interp_step=cfg.interp_step,
                             dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed, min_separation=cfg.min_separation,
-                            max_hops=cfg.max_hops, env=env, representation=representation, label=method.name)
+                            max_hops=cfg.max_hops, env=env, representation=representation, label=method.name,
+                            lrta=cfg.lrta)
     planner = build(models)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
     servo = make_servo(servo_name, inverse_path, cfg.device)

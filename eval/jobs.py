@@ -92,12 +92,16 @@ def needs_inverse(cfg: ClosedLoopConfig) -> bool:
 # result identity: what a result is, as a record (files are named by its hash)
 AGENT_FIELDS = ("lookahead", "min_separation", "max_hops", "localise_k", "escape", "stuck_window", "stuck_change")
 CLEANUP_FIELDS = ("cleanup", "cleanup_failures", "cleanup_episodes")  # in the protocol only when on
+# lrta (greedy planners' learning as they go) is in the protocol only when on, too: earlier results keep their hash
 
 
 def agent_settings(cfg: ClosedLoopConfig) -> dict:
     """The agent settings a score depends on (the clean-up's only when it is on, so that the results
     without it keep their protocol hash)."""
-    return {k: getattr(cfg, k) for k in AGENT_FIELDS + (CLEANUP_FIELDS if cfg.cleanup else ())}
+    out = {k: getattr(cfg, k) for k in AGENT_FIELDS + (CLEANUP_FIELDS if cfg.cleanup else ())}
+    if cfg.lrta:
+        out["lrta"] = True
+    return out
 PLANNER_FIELDS = {"interp": ("interp_step",), "dijkstra": ("dijkstra_weight",)}
 
 

@@ -144,23 +144,59 @@ class GreedyPlanner(Planner):
     """Step to the neighbour whose latent is nearest the goal's under the representation's distance."""
 
     def __init__(self, graph: GraphView, node_latents: np.ndarray, name: str = "greedy", lookahead: int = 1,
-                 distance=None, **sep):
+                 distance=None, lrta: bool = False, **sep):
         super().__init__(graph, lookahead, **sep)
         self.z = np.asarray(node_latents, dtype=np.float32)
         self.name = name
         self.distance = distance or l2_distance
         self.zg = None
+        self.lrta = bool(lrta)
+        self.raised: dict[int, float] = {}  # LRTA*: V of the nodes this episode has raised
+        self.hop = median_edge_distance(graph, self.z, self.distance) if self.lrta else 0.0
 
     def begin(self, goal_node, goal_feature=None):
         super().begin(goal_node)
         self.zg = np.asarray(goal_feature if goal_feature is not None else self.z[goal_node], np.float32).reshape(-1)
+        self.raised = {}
+
+    def value(self, nodes: np.ndarray) -> np.ndarray:
+        """V(node, goal): the representation's distance, or what LRTA* raised it to this episode (with LRTA*
+        the latent L2 distance itself, not its square: a cost-to-go adds up along a path)."""
+        v = np.asarray(self.distance(self.z[nodes], self.zg), dtype=np.float64)
+        if self.lrta and self.distance is l2_distance:
+            v = np.sqrt(v)
+        if self.raised:
+            v = np.maximum(v, [self.raised.get(int(n), -np.inf) for n in nodes])
+        return v
+
+    def next(self, current):
+        if self.lrta and not self.near_goal(int(current)):  # learn at the node the agent stands on
+            nb = self.allowed(self.graph.neighbours(int(current)))
+            if len(nb):
+                here = float(self.value(np.array([int(current)]))[0])
+                self.raised[int(current)] = max(here, self.hop + float(self.value(nb).min()))
+        return super().next(current)
 
     def _step(self, node):
         nb = self.allowed(self.graph.neighbours(node))
         if len(nb) == 0:
             return GOAL
-        v = self.distance(self.z[nb], self.zg)
-        return int(nb[np.argmin(v)])
+        return int(nb[np.argmin(self.value(nb))])
+
+
+def median_edge_distance(graph: GraphView, z: np.ndarray, distance, n: int = 2000, seed: int = 0) -> float:
+    """The median latent distance `distance` between the two ends of a graph edge (n edges drawn with `seed`):
+    LRTA*'s cost of one hop in the representation's own units."""
+    a = graph.adj.tocoo()
+    if a.nnz == 0:
+        return 1.0
+    pick = np.random.default_rng(seed).choice(a.nnz, size=min(n, a.nnz), replace=False)
+    if distance is l2_distance:  # squared for the greedy order; LRTA* adds the distance itself
+        d = np.linalg.norm(z[a.row[pick]].astype(np.float64) - z[a.col[pick]], axis=1)
+    else:
+        d = np.array([float(np.asarray(distance(z[a.row[i]][None], z[a.col[i]])).reshape(-1)[0]) for i in pick])
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if len(d) else 1.0
 
 
 class InterpPlanner(Planner):
@@ -313,7 +349,7 @@ def state_separation(env, graph: GraphView):
 def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, lookahead: int = 1,
                  interp_step: float = 1.0, dijkstra_weight: str = "metric", seed: int = 0,
                  min_separation: float = 0.9, max_hops: int = 8, env=None, representation=None,
-                 label: str | None = None) -> Planner:
+                 label: str | None = None, lrta: bool = False) -> Planner:
     """Build planner `name` (greedy, interp, dijkstra, oracle, random) on the run's graph (RunModels,
     `eval.models`) or the ground-truth graph. greedy and interp plan with `representation`
     (an `eval.models.LoadedRepresentation`: node latents and a distance).
@@ -342,7 +378,7 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
     if name == "gt-greedy":
         if env is None or models.node_positions is None:
             raise PlannerError("gt-greedy needs the task and the graph nodes' recorded positions")
-        p = GreedyPlanner(models.graph, models.node_positions, label, lookahead, **sep)
+        p = GreedyPlanner(models.graph, models.node_positions, label, lookahead, lrta=lrta, **sep)
         p.goal_from_state = lambda goal_state: np.asarray(goal_state, np.float32)[: models.node_positions.shape[1]]
         return p
     if name == "dijkstra":
@@ -354,7 +390,7 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
                            f"latents for {models.graph.n_nodes} graph nodes")
     if name == "greedy":
         return GreedyPlanner(models.graph, representation.node_latents, label, lookahead,
-                             distance=representation.planning_distance(), **sep)
+                             distance=representation.planning_distance(), lrta=lrta, **sep)
     if not representation.straight_lines:
         raise PlannerError(f"representation {representation.name!r} says straight lines in its latent space mean "
                            "nothing (straight_lines = False): the interp planner does not apply")

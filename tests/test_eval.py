@@ -198,6 +198,15 @@ def test_dijkstra_goes_round_a_wall_where_greedy_euclid_gets_stuck():
     assert path[-1] == goal and len(path) - 1 == 2 + 8 + 8 + 2  # round the end of the wall
     greedy = _walk(GreedyPlanner(g, z, "plan2vec-greedy"), start, goal, limit=40)
     assert greedy[-1] != goal  # Euclidean latents are not a cost-to-go in a maze
+    # learning V as it goes (LRTA*), the same greedy walk fills the dead end and leaves it round the wall
+    lrta = GreedyPlanner(g, z, "plan2vec-greedy", lrta=True)
+    assert lrta.hop == pytest.approx(1.0)  # the grid's latent edge length
+    walked = _walk(lrta, start, goal, limit=200)
+    assert walked[-1] == goal, walked
+    assert len(walked) - 1 <= 150, len(walked)  # measured 114 (dijkstra: 20): it fills the whole basin above the wall first
+    assert lrta.raised  # it learned on the way ...
+    lrta.begin(goal)
+    assert lrta.raised == {}  # ... for this episode only
 
 
 def test_dijkstra_routes_round_banned_nodes_and_searches_only_when_bans_change():
@@ -634,3 +643,12 @@ def test_escape_off_copies_only_the_episodes_whose_escape_never_fired(cmaze_ds, 
     # the escape changed the episodes it fired in: escape off is not escape on relabelled
     off = {r["episode"]: r for r in simulated["dijkstra"]["records"]}
     assert any(off[r["episode"]]["steps"] != r["steps"] for r in on["dijkstra"]["records"] if r["stuck_detections"])
+
+
+def test_lrta_is_in_the_protocol_and_the_label_only_when_on():
+    from eval.config import ClosedLoopConfig
+    from eval.jobs import agent_key, agent_settings, settings_label
+    off, on = ClosedLoopConfig(), ClosedLoopConfig(lrta=True)
+    assert "lrta" not in agent_settings(off)  # the results made before the option keep their protocol hash
+    assert agent_settings(on)["lrta"] is True and agent_key(on) != agent_key(off)
+    assert settings_label("default", agent_settings(on)) == "lrta=True"  # an ablation row, not a second default
