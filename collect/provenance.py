@@ -9,15 +9,20 @@ ROOT = Path(__file__).resolve().parents[1]
 _VERSION: str | None = None
 
 
+RESULTS_DIR = "leaderboard"  # generated tables and records: a bench that rewrites them leaves the code clean
+
+
 def code_version() -> str:
-    """`git describe`-style id of the working tree ('<short sha>' or '<short sha>-dirty'); the package
-    version when git is unavailable."""
+    """`git describe`-style id of the working tree ('<short sha>' or '<short sha>-dirty': a tracked file
+    outside leaderboard/ differs from HEAD); the package version when git is unavailable. Changes under
+    leaderboard/ (what bench/scale.py and the leaderboard write in the tree they run from) do not count."""
     global _VERSION
     if _VERSION is None:
         try:
             sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                                  text=True, timeout=10, check=True).stdout.strip()
-            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                    f":(exclude){RESULTS_DIR}"], cwd=ROOT,
                                    capture_output=True, text=True, timeout=10).stdout.strip()
             _VERSION = sha + ("-dirty" if dirty else "")
         except (OSError, subprocess.SubprocessError):
