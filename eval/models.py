@@ -84,6 +84,10 @@ class RunModels:
     """(N, p) recorded positions of the graph nodes (ground truth: only the gt-greedy yardstick reads it)"""
     graph_hash: str | None = None
     """content hash of local_metric.pt + graph.npz (the graph every method plans on)"""
+    capped_nodes: str | None = None
+    """hash of the node frames when the graph holds only some of its split (`--graph.max-nodes`), else None:
+    the ground-truth graph of the privileged planners is built on the same node set, so their results
+    depend on it (an uncapped node set is the data's split, which the data fingerprint already names)"""
 
     def observe(self, obs: np.ndarray, info: dict) -> np.ndarray:
         """The network input of one env observation (a batch of 1)."""
@@ -165,13 +169,21 @@ def load_run(run_dir, ds, device: str = "auto", reps=(), rep_configs: dict | Non
     m = RunModels(graph=graph, local_encode=lm.encode, local_score=lm.score,
                   neighbour_threshold=float(lm.neighbour_threshold), search=search,
                   obs_kind=obs_kind, run_dir=run_dir, config=config, variant=run_variant(config),
-                  step_scale=step_scale, graph_hash=_graph_hash(run_dir))
+                  step_scale=step_scale, graph_hash=_graph_hash(run_dir), capped_nodes=_capped_nodes(g))
     for name in reps:
         m.reps[name] = load_representation(name, m, ds, device, (rep_configs or {}).get(name))
     import sim
     if ds.task in sim.task_ids() and sim.traits(ds.task).position_dims:
         m.node_positions = np.asarray(ds.states[graph.frames][:, :sim.traits(ds.task).position_dims], np.float32)
     return m
+
+
+def _capped_nodes(g) -> str | None:
+    """Short hash of a capped graph's node frames (None when the graph holds its whole split)."""
+    split = (getattr(g, "params", None) or {}).get("split_frames")
+    if split is None or int(split) <= len(g.frames):
+        return None
+    return hashlib.sha256(np.ascontiguousarray(np.asarray(g.frames, np.int64)).tobytes()).hexdigest()[:16]
 
 
 def _graph_hash(run_dir: Path) -> str:

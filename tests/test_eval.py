@@ -652,3 +652,22 @@ def test_lrta_is_in_the_protocol_and_the_label_only_when_on():
     assert "lrta" not in agent_settings(off)  # the results made before the option keep their protocol hash
     assert agent_settings(on)["lrta"] is True and agent_key(on) != agent_key(off)
     assert settings_label("default", agent_settings(on)) == "lrta=True"  # an ablation row, not a second default
+
+
+def test_a_capped_graph_names_its_node_set_in_the_privileged_planners_identity():
+    from types import SimpleNamespace as NS
+    from eval.jobs import identity
+    from eval.models import _capped_nodes
+    g = NS(frames=np.arange(0, 200, 2), params={"split_frames": 150})
+    assert _capped_nodes(g) is not None and _capped_nodes(NS(frames=g.frames, params={})) is None
+    assert _capped_nodes(NS(frames=np.arange(150), params={"split_frames": 150})) is None  # the whole split
+    env = NS(success_threshold=0.05)
+    es = NS(fingerprint=lambda: "fp", version=1, episodes=[NS(budget=10)], kind="test")
+    cfg = ClosedLoopConfig(task="pointmass-open")
+
+    def ident(planner, nodes):
+        models = NS(graph_hash="g", capped_nodes=nodes)
+        return identity(cfg, NS(name=planner, planner=planner), "oracle", env, es, models, None, None, "d")
+    assert ident("oracle", None)["graph"] == {"kind": "ground-truth", "files_hash": None}  # keys as before
+    assert ident("oracle", "abc")["graph"]["nodes"] == "abc"  # the node set the ground-truth graph is built on
+    assert "nodes" not in ident("dijkstra", "abc")["graph"]  # the run's graph hash names it already
