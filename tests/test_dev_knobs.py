@@ -64,9 +64,12 @@ def test_the_table_pairs_each_setting_with_the_default(knobs, tmp_path):
 def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
     import sim
     # the settings tables are named by their task (servo_follow.md is bench/servo_follow.py's, tested there)
-    tables = sorted(p for p in (ROOT / "leaderboard" / "dev").glob("*.md") if p.stem in sim.task_ids())
+    # leaderboard/dev/lrta: the LRTA* check on graph runs of its own (`--out leaderboard/dev/lrta`)
+    dev = ROOT / "leaderboard" / "dev"
+    tables = sorted(p for d in (dev, dev / "lrta") for p in d.glob("*.md") if p.stem in sim.task_ids())
     assert tables, "no committed dev table"
+    assert any(p.parent.name == "lrta" for p in tables)
     for md in tables:
-        text, rows = knobs.table(md.stem, n_boot=2000)
+        text, rows = knobs.table(md.stem, n_boot=2000, out=md.parent)
         assert text == md.read_text(), f"{md} differs from its rebuild: python bench/dev_knobs.py --task {md.stem} --table-only"
         assert any(r["setting"] == "default" for r in rows)
