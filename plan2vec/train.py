@@ -566,6 +566,8 @@ def train(cfg: TrainConfig) -> dict:
         raise SystemExit(f"error: {ckpt_path} exists; pass --resume to continue it or choose another --out")
     if cfg.resume and not ckpt_path.exists():
         raise SystemExit(f"error: --resume but {ckpt_path} does not exist")
+    if cfg.graph.max_nodes is not None and cfg.graph.max_nodes < 0:  # checked before hours of training
+        raise SystemExit(f"error: --graph.max-nodes must be >= 0 (0: no cap), got {cfg.graph.max_nodes}")
     log = (lambda m: tqdm.write(m)) if cfg.progress else (lambda m: None)
     ds = open_dataset(cfg.data)
     _atomic_json(out / "config.json", {"config": asdict(cfg), "data": str(cfg.data), "data_meta": ds.meta,
