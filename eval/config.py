@@ -121,6 +121,12 @@ class ClosedLoopConfig:
     """torch CPU threads for training what is missing (recorded: numerics depend on it)"""
     eval_threads: int = 1
     """torch CPU threads while evaluating (one image per call: more threads only spin)"""
+    eval_batch: int = 16
+    """episodes of a job stepped side by side (lockstep: one batched encoder, faiss and servo call per
+    decision for all of them; 1: one episode after another). The records are the same either way, times
+    apart: the batched calls are used only where they give each episode bitwise what a batch of one gives
+    (checked on the data set's frames at the start of each evaluation; otherwise one call per episode), and
+    planners that keep state across episodes (`random`) run one episode at a time"""
     eval_workers: int = 0
     """processes that evaluate the (method, servo) jobs side by side, each taking the next job not yet
     taken (the result files are the same as with one; 0: the available CPU cores, but one for a short

@@ -4,6 +4,7 @@ with several --eval-workers the jobs are first shared out to that many processes
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from dataclasses import asdict
@@ -19,7 +20,7 @@ from eval.jobs import (agent_key, agent_settings, complete_result, derivable_epi
                        result_stem, settings_label, short_hash, variant_label)
 from eval.methods import Method
 from eval.planners import make_planner
-from eval.rollout import StuckEscape, check_escape, image_step_change, rollout_episode
+from eval.rollout import StuckEscape, check_escape, image_step_change, rollout_lockstep
 from eval.scoring import summarise
 from eval.servos import make_servo
 
@@ -30,7 +31,7 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
                  oracle_graph=None, inverse_path: Path | None = None, out_dir: Path | None = None,
                  base: dict | None = None, step_change: float | None = None,
                  bar_position: int = 0, derive: tuple[str, list[dict]] | None = None,
-                 goal_images: dict | None = None) -> tuple[list[dict], dict]:
+                 goal_images: dict | None = None, envs: list | None = None) -> tuple[list[dict], dict]:
     """Evaluate one method × servo on the episode set `es`; writes the JSONL + summary under out_dir.
 
     base: the identity and provenance fields every record carries; step_change: the data set's
@@ -39,7 +40,8 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     the escape-on result whose undetected episodes this escape-off job copies (`derive_escape_off`);
     goal_images: episode id → goal image, filled and reused across the jobs of one episode set (the rope
     draws a goal by rebuilding the world and replaying its moves: drawn once, a seed's rope evaluations
-    took 14.3 min instead of 28.9)."""
+    took 14.3 min instead of 28.9); envs: the lockstep's environments of the task, kept across the jobs of an
+    evaluation (grown to --eval-batch as needed; `env` is the first)."""
     from tqdm import tqdm
 
     from eval.episodes import check_goal_image, goal_image
@@ -74,15 +76,18 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     out_dir = Path(out_dir) if out_dir else Path(cfg.results) / es.task
     stem = result_stem(base["identity"]) if "identity" in base else f"{method.name.replace('/', '-')}--{servo_name}"
     base.update({"n_nodes": int(planner.graph.n_nodes), "graph": "ground-truth" if uses_gt else "local-metric"})
-    records, n_derived = [], 0
+    n_derived = 0
+    records: list[dict | None] = [None] * len(episodes)
     copyable = derivable_episodes(derive[1], planner) if derive is not None and escape is None else {}
-    bar = tqdm(episodes, desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress, dynamic_ncols=True,
-               position=bar_position, leave=bar_position == 0)
-    for k, ep in enumerate(bar):
+    bar = tqdm(total=len(episodes), desc=f"{es.task} {method.name}/{servo_name}", disable=not cfg.progress,
+               dynamic_ncols=True, position=bar_position, leave=bar_position == 0)
+    queue, meta = [], []  # the episodes to simulate: (ep, goal image, GIF recorder), (position, ep, match)
+    for k, ep in enumerate(episodes):
         src = copyable.get(ep.id) if k >= cfg.gifs else None
         if src is not None:  # the escape-on rollout never detected a stuck window: the same rollout
-            records.append(derived_record(base, src, derive[0]))
+            records[k] = derived_record(base, src, derive[0])
             n_derived += 1
+            bar.update(1)
             continue
         gimg = goal_images.get(ep.id) if goal_images is not None else None
         if gimg is None:
@@ -92,13 +97,29 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
         match = check_goal_image(ep, gimg, es.task)
         rec_gif = RolloutRecorder(env, gimg, ep.goal_state, cfg.gif_scale, f"{method.name}/{servo_name} ep{ep.id}") \
             if k < cfg.gifs else None
-        r = rollout_episode(env, ds, ep, planner, localiser, servo, models=models, representation=representation,
-                            recorder=rec_gif, goal_img=gimg, escape=escape)
+        queue.append((ep, gimg, rec_gif))
+        meta.append((k, ep, match))
+
+    def done(i: int, r: dict) -> None:
+        k, ep, match = meta[i]
+        rec_gif = queue[i][2]
         if rec_gif is not None:
             rec_gif.save(out_dir / "gifs" / f"{stem}--ep{ep.id}.gif")
-        records.append({**base, "episode": ep.id, "goal_image_match": match, **r})
-        bar.set_postfix(success=f"{np.mean([x['success'] for x in records]):.2f}")
-    summary = {**base, **summarise(records), "config": asdict(cfg), "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        records[k] = {**base, "episode": ep.id, "goal_image_match": match, **r}
+        bar.update(1)
+        bar.set_postfix(success=f"{np.mean([x['success'] for x in records if x is not None]):.2f}")
+    lockstep = {"batch": 1, "batched_localise": False, "batched_servo": False}
+    if queue:
+        slots = lockstep_slots(env, envs, planner, escape, step_change, cfg,
+                               len(queue) if planner.episode_independent else 1)
+        batching(models, servo, localiser, ds, len(slots))
+        lockstep = {"batch": len(slots), "batched_localise": bool(getattr(localiser, "batched", False)),
+                    "batched_servo": bool(getattr(servo, "batched", False))}
+        rollout_lockstep(slots, ds, queue, localiser, servo, models=models, representation=representation,
+                         on_done=done)
+    bar.close()
+    summary = {**base, **summarise(records), "config": asdict(cfg), "lockstep": lockstep,
+               "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     if derive is not None:
         summary["derived"] = {"from": derive[0], "episodes": n_derived}
         print(f"[closed loop] {method.name}/{servo_name}: {n_derived} of {len(records)} episodes taken from the "
@@ -108,12 +129,97 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
     return records, summary
 
 
+def lockstep_slots(env, envs: list | None, planner, escape, step_change, cfg: ClosedLoopConfig, n: int) -> list:
+    """The lockstep's (env, planner, escape) per episode in flight: min(--eval-batch, n) of them. The first
+    is `env`, `planner` and `escape` themselves; the others have environments of their own (from `envs`,
+    grown as needed) and shallow copies of the planner (the graph, latents and indices shared; `begin`
+    and the escape's `reset` give each copy its own episode state) with an escape of their own."""
+    import copy
+
+    import sim
+    b = max(1, min(int(cfg.eval_batch), int(n)))
+    envs = envs if envs is not None else [env]
+    if not envs or envs[0] is not env:
+        raise ValueError("lockstep_slots: envs must start with the job's env")
+    while len(envs) < b:
+        envs.append(sim.make(env.task_id))
+    slots = [(env, planner, escape)]
+    for j in range(1, b):
+        p = copy.copy(planner)
+        slots.append((envs[j], p, StuckEscape(p, step_change, cfg.stuck_window, cfg.stuck_change)
+                      if escape is not None else None))
+    return slots
+
+
+def batching(models, servo, localiser, ds, batch: int) -> None:
+    """Switch on the batched localisation and servo calls where the networks give every row of a batch of
+    up to `batch` what a batch of one gives (`plan2vec.nets.batch_invariant`, on the graph's node frames;
+    checked once per model and batch size in a process). Where it does not hold, the calls stay one per
+    episode and the records are still those of one episode at a time."""
+    from eval.localise import LocalMetricLocaliser
+    from eval.servos import LearnedServo
+    from plan2vec.nets import batch_invariant
+    if batch < 2 or models is None:
+        return
+    frames = np.sort(np.asarray(models.graph.frames[:batch], dtype=np.int64))
+    if len(frames) < batch:
+        return
+    obs = np.asarray(ds.images[frames]) if models.obs_kind == "image" else np.asarray(ds.states[frames], np.float32)
+    if isinstance(localiser, LocalMetricLocaliser):
+        def search_invariant() -> bool:  # faiss: SEARCH_BATCH queries find what each finds alone
+            from eval.localise import SEARCH_BATCH
+            e = np.asarray(models.local_encode(obs), dtype=np.float32)[:SEARCH_BATCH]
+            d, i = models.search(e, localiser.k)
+            return all(np.array_equal(d[r], d1[0]) and np.array_equal(i[r], i1[0])
+                       for r in range(len(e)) for d1, i1 in [models.search(np.array(e[r])[None], localiser.k)])
+        localiser.batched = _checked(("encode", id(models.local_encode), batch), models.local_encode,
+                                     lambda: batch_invariant(models.local_encode, [obs], batch)
+                                     and search_invariant())
+    if isinstance(servo, LearnedServo):
+        if servo.obs_kind == "image":
+            cur, tgt = np.asarray(ds.images[frames]), np.asarray(ds.images[frames[::-1]])
+        else:
+            st = np.asarray(ds.states[frames], np.float32)
+            cur, tgt = st, st[::-1].copy()
+        servo.batched = _checked(("servo", id(servo.model), batch), servo.model,
+                                 lambda: batch_invariant(servo.model.predict, [cur, tgt], batch))
+
+
+def cached_step_change(ds, models) -> float:
+    """`image_step_change(ds)`, kept in the run's eval_cache/ (named by the data set) so that each
+    evaluation process of a run reads it instead of reading 8000 frames again."""
+    if models is None or models.run_dir is None:
+        return image_step_change(ds)
+    from eval.representations import _data_fingerprint
+    p = Path(models.run_dir) / "eval_cache" / f"image_step_change-{_data_fingerprint(ds)}.json"
+    try:
+        return float(json.loads(p.read_text())["image_step_change"])
+    except (OSError, ValueError, KeyError, TypeError):
+        v = image_step_change(ds)
+        atomic_write_json(p, {"image_step_change": v, "data": str(getattr(ds, "root", ""))})
+        return v
+
+
+_BATCH_CHECKS: dict = {}
+
+
+def _checked(key, obj, check) -> bool:
+    """check() once per (what, id(obj), batch) in a process (obj is kept, so that its id is not reused)."""
+    if key not in _BATCH_CHECKS:
+        _BATCH_CHECKS[key] = (obj, bool(check()))
+        if not _BATCH_CHECKS[key][1]:
+            print(f"[closed loop] {key[0]}: a batch of {key[2]} does not give each row what a batch of one gives "
+                  "on this machine; one call per episode", flush=True)
+    return _BATCH_CHECKS[key][1]
+
+
 # ---------------------------------------------------------------------------------------------
 # every job of a config
-EVAL_COST_VERSION = 2  # bumped by a change that makes an evaluation cheaper or costlier without changing its
+EVAL_COST_VERSION = 3  # bumped by a change that makes an evaluation cheaper or costlier without changing its
 # records, so that bench/grid_time.py projects evaluations from the current cost (recorded in run_timings.json):
 # 2 = escape-off episodes copied from their escape-on twin where the escape never fired, goal images drawn
-# once per evaluation instead of once per job
+# once per evaluation instead of once per job; 3 = episodes in lockstep (--eval-batch), the ground-truth graph
+# and the image step change kept in the run's eval_cache/ (built once per run, not once per process)
 PARALLEL_MIN_EPISODES = 400  # auto --eval-workers: below this many episodes in all, one process (each process
 # loads the run itself, ~8 s of CPU measured, against ~0.25 s an episode)
 PARALLEL_MAX_FRAMES = 200_000  # auto --eval-workers: above this many frames, one process (each holds its own models)
@@ -203,6 +309,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             fresh = _evaluate_in_parallel(cfg, data, run, inverse_path, len(all_jobs), workers)
             cfg = dataclasses.replace(cfg, overwrite=False)  # what they wrote is read back, not redone
     env = sim.make(cfg.task)
+    envs = [env]  # the lockstep's environments (evaluate_job adds what --eval-batch needs), kept across jobs
     reps = representations_of(cfg)
     if models is None and run is not None and (run / "graph.npz").exists():
         models = load_run(run, ds, cfg.device, reps=reps, rep_configs=rep_configs(cfg))
@@ -214,7 +321,9 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         raise SystemExit(f"error: representations {missing} are not loaded in the run")
     oracle_graph = None
     if any(m.planner == "oracle" for m, _ in all_jobs) or models is None:
-        oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None)
+        oracle_graph = ground_truth_graph(env, ds, models.graph.frames if models is not None else None,
+                                          cache_dir=models.run_dir / "eval_cache"
+                                          if models is not None and models.run_dir is not None else None)
     inverse_sha = file_sha(inverse_path) if inverse_path else None
     inverse_pairs = inverse_pair_range(inverse_path) if inverse_path else None
     data_fp = _data_fingerprint(ds)
@@ -268,7 +377,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         if _take is not None and not _take(k):
             continue  # another evaluation process has it
         if cfg.escape and step_change is None:
-            step_change = image_step_change(ds)  # once for every job of this data set
+            step_change = cached_step_change(ds, models)  # once for every job of this data set
         derive = None
         if not cfg.escape and not cfg.cleanup and cfg.derive_escape_off:
             on_ident = identity(dataclasses.replace(cfg, escape=True), method, servo, env, es, models, rep,
@@ -278,7 +387,9 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             derive = (on_key, on_recs) if on_recs is not None else None
         recs, summary = evaluate_job(env, ds, es, method, servo, cfg, models, oracle_graph,
                                      inverse_path if servo == "learned" else None, out_dir, base, step_change,
-                                     bar_position=_bar_position, derive=derive, goal_images=goal_images)
+                                     bar_position=_bar_position, derive=derive, goal_images=goal_images,
+                                     envs=envs)
         summaries.append({**summary, "records": recs})
-    env.close()
+    for e in envs:
+        e.close()
     return summaries

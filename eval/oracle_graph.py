@@ -114,11 +114,52 @@ class StateIndex:
         return np.asarray(out_d), np.asarray(out_i)
 
 
-def ground_truth_graph(env, ds, frames: np.ndarray | None = None) -> GraphView:
+GT_GRAPH_VERSION = 1  # bump with any change to what ground_truth_graph builds: it names the cached graphs
+
+
+def ground_truth_graph(env, ds, frames: np.ndarray | None = None, cache_dir=None) -> GraphView:
     """GraphView over `frames` (default: every frame) with ground-truth edges (see module doc).
     Extra attributes: radius, states (N, S), state_index (StateIndex), step_scale (median one-step
-    state distance)."""
+    state distance).
+
+    cache_dir: where the graph is kept once built (a run's eval_cache/), named by the task, the data set,
+    the node frames and the builder's settings: every evaluation process of a run loads it instead of
+    building it again (40 s for the 90k nodes of a 100k-frame maze)."""
     frames = np.arange(len(ds)) if frames is None else np.asarray(frames, dtype=np.int64)
+    if cache_dir is None:
+        return _build(env, ds, frames)
+    import hashlib
+    import io
+    import json
+    from pathlib import Path
+
+    from eval.common import atomic_write_bytes
+    from eval.representations import _data_fingerprint
+    blob = json.dumps({"task": env.task_id, "data": _data_fingerprint(ds), "version": GT_GRAPH_VERSION,
+                       "settings": [K_CANDIDATES, RADIUS_FACTOR, RADIUS_QUANTILE, HOP_COST, PAIR_CHUNK]})
+    h = hashlib.sha256(blob.encode())
+    h.update(np.ascontiguousarray(frames).tobytes())
+    p = Path(cache_dir) / f"ground_truth_graph-{h.hexdigest()[:16]}.npz"
+    if p.exists():
+        try:
+            with np.load(p) as z:
+                adj = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=(len(frames), len(frames)))
+                radius, step_scale = float(z["radius"]), float(z["step_scale"])
+            states = np.asarray(ds.states[frames], dtype=np.float64)
+            g = GraphView(adj=adj, frames=frames)
+            g.radius, g.states, g.state_index, g.step_scale = radius, states, StateIndex(env, states), step_scale
+            return g
+        except (OSError, ValueError, KeyError) as e:
+            print(f"[closed loop] {p}: unreadable ({e}); building the ground-truth graph again", flush=True)
+    g = _build(env, ds, frames)
+    buf = io.BytesIO()
+    np.savez(buf, data=g.adj.data, indices=g.adj.indices, indptr=g.adj.indptr, radius=g.radius,
+             step_scale=g.step_scale)
+    atomic_write_bytes(p, buf.getvalue())
+    return g
+
+
+def _build(env, ds, frames: np.ndarray) -> GraphView:
     states = np.asarray(ds.states[frames], dtype=np.float64)
     n = len(frames)
     # consecutive pairs among the nodes: global frame f and f + 1 of one episode
@@ -173,6 +214,9 @@ class StateLocaliser:
     def locate(self, obs, info) -> int:
         _, idx = self.graph.state_index.search(np.asarray(info["state"])[None], 1)
         return int(idx[0, 0])
+
+    def locate_many(self, obs: list, infos: list) -> list[int]:
+        return [self.locate(o, i) for o, i in zip(obs, infos)]
 
     def locate_goal(self, goal_obs, goal_state) -> int:
         return self.locate(None, {"state": np.asarray(goal_state)})

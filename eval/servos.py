@@ -32,6 +32,9 @@ class OracleServo:
     def act(self, env, obs, info, wp: Waypoint) -> np.ndarray:
         return np.asarray(env.oracle_action(wp.state), dtype=np.float64)
 
+    def act_many(self, envs, obs, infos, wps) -> list[np.ndarray]:
+        return [self.act(e, o, i, w) for e, o, i, w in zip(envs, obs, infos, wps)]
+
 
 class LearnedServo:
     name = "learned"
@@ -39,14 +42,27 @@ class LearnedServo:
     def __init__(self, model, obs_kind: str = "image"):
         self.model = model
         self.obs_kind = obs_kind
+        self.batched = False
+        """`act_many` predicts a batch with one call (set by the evaluation once `batch_invariant` holds for
+        the model); False: one call per episode"""
+
+    def _inputs(self, obs, info, wp: Waypoint) -> tuple[np.ndarray, np.ndarray]:
+        if self.obs_kind == "image":
+            return obs[None], wp.image[None]
+        return np.asarray(info["state"], np.float32)[None], np.asarray(wp.state, np.float32)[None]
 
     def act(self, env, obs, info, wp: Waypoint) -> np.ndarray:
-        if self.obs_kind == "image":
-            cur, tgt = obs[None], wp.image[None]
-        else:
-            cur = np.asarray(info["state"], np.float32)[None]
-            tgt = np.asarray(wp.state, np.float32)[None]
-        return self.model.predict(cur, tgt)[0]
+        return self.model.predict(*self._inputs(obs, info, wp))[0]
+
+    def act_many(self, envs, obs, infos, wps) -> list[np.ndarray]:
+        """The actions of several episodes (the lockstep's live ones): one model call when batched."""
+        if len(obs) == 1 or not self.batched:
+            return [self.act(e, o, i, w) for e, o, i, w in zip(envs, obs, infos, wps)]
+        from plan2vec.nets import batch_of_ones
+        pairs = [self._inputs(o, i, w) for o, i, w in zip(obs, infos, wps)]
+        with batch_of_ones():
+            a = self.model.predict(np.concatenate([c for c, _ in pairs]), np.concatenate([t for _, t in pairs]))
+        return list(a)
 
 
 def make_servo(name: str, inverse_model_path: Path | None = None, device: str = "auto"):

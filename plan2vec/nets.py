@@ -5,6 +5,8 @@ then converts it to float (B, 3, H, W) in [0, 1]. Low-dimensional observations (
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 import torch
 from torch import nn
@@ -34,11 +36,13 @@ def pick_device(pref: str = "auto") -> torch.device:
 
 
 def to_input(x, device: torch.device) -> torch.Tensor:
-    """uint8 images (B, H, W, C) → float (B, C, H, W) in [0, 1] on `device`; float vectors as float32."""
+    """uint8 images (B, H, W, C) → float (B, C, H, W) in [0, 1] on `device`; float vectors as float32.
+    Inside `batch_of_ones` images come out contiguous (C, H, W) per row (see there)."""
     t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x)
     t = t.to(device, non_blocking=True)
     if t.dtype == torch.uint8:
-        return t.permute(0, 3, 1, 2).float().div_(255.0)
+        t = t.permute(0, 3, 1, 2).float().div_(255.0)
+        return t.contiguous() if _BATCH_OF_ONES else t
     return t.float()
 
 
@@ -90,3 +94,70 @@ def make_encoder(obs_shape, out_dim: int, **kw) -> nn.Module:
     if len(obs_shape) == 1:
         return MLPEncoder(obs_shape[0], out_dim, **kw)
     raise ValueError(f"observations must be images (H, W, C) or vectors (D,), got shape {obs_shape}")
+
+
+# ---------------------------------------------------------------------------------------------
+# batches that compute what batches of one compute (the closed loop's lockstep, eval/rollout.py)
+_ROWWISE: dict = {}  # (id(layer), batch size) → (layer, "bmm" | "rows"): how batch_of_ones computes it
+_BATCH_OF_ONES = False
+
+
+@contextmanager
+def batch_of_ones():
+    """Inside: a batch through the networks gives each row bitwise what that row gives alone, as the
+    closed loop sends it (`obs[None]`: a batch of one). Two things differ otherwise (~1e-6):
+    - the layout: a batch of images (B, H, W, 3) becomes a channels-last tensor, whose convolutions take
+      other kernels than those a lone image takes (its batch stride is 0, and it runs as contiguous
+      (C, H, W)); inside, `to_input` makes a batch contiguous (C, H, W) per row, as a lone image runs;
+    - nn.Linear: a (B, K) matrix product takes other kernels than a product of one row (which torch runs as
+      a matrix-vector product); inside, each row is its own product: one torch.bmm of B (1, K) products
+      where that gives what the batch of one gives (decided per layer and batch size on the first batch:
+      kernels round by shape, not by value), else one call per row (each row a fresh tensor).
+    Convolutions, BatchNorm in eval mode and elementwise layers then give each row what it gives alone.
+    For inference only (the closed loop's lockstep); `batch_invariant` checks a network under it."""
+    global _BATCH_OF_ONES
+    orig = nn.Linear.forward
+
+    def rows(self, x):
+        return torch.cat([orig(self, x[i:i + 1].clone()) for i in range(x.shape[0])])
+
+    def bmm(self, x):
+        y = torch.bmm(x[:, None, :], self.weight.t().expand(x.shape[0], -1, -1)).squeeze(1)
+        return y + self.bias if self.bias is not None else y
+
+    def forward(self, x):
+        if x.dim() != 2 or x.shape[0] < 2:
+            return orig(self, x)
+        key = (id(self), int(x.shape[0]))
+        if key not in _ROWWISE:
+            ref = rows(self, x)
+            _ROWWISE[key] = (self, "bmm" if torch.equal(bmm(self, x), ref) else "rows")
+            return ref
+        return bmm(self, x) if _ROWWISE[key][1] == "bmm" else rows(self, x)
+    nn.Linear.forward = forward
+    _BATCH_OF_ONES = True
+    try:
+        yield
+    finally:
+        nn.Linear.forward = orig
+        _BATCH_OF_ONES = False
+
+
+def batch_invariant(fn, inputs, max_batch: int) -> bool:
+    """Whether fn(*batch) under `batch_of_ones` gives row i bitwise what fn gives row i alone, sent as the
+    closed loop sends one observation (a fresh array with a new leading axis, `obs[None]`), for every batch
+    size 2..max_batch (fn: arrays (B, ...) → array (B, ...); inputs: arrays of at least max_batch rows).
+    A kernel rounds by the shapes and layouts it is given, not by the values, so rows of real inputs at
+    each size the caller will use decide it."""
+    n = int(max_batch)
+    if n < 2:
+        return True
+    if any(len(x) < n for x in inputs):
+        raise ValueError(f"batch_invariant: {n} rows needed, got {[len(x) for x in inputs]}")
+    single = [np.asarray(fn(*[np.array(x[i])[None] for x in inputs]))[0] for i in range(n)]
+    with batch_of_ones():
+        for b in range(2, n + 1):
+            out = np.asarray(fn(*[x[:b] for x in inputs]))
+            if out.shape[0] != b or not all(np.array_equal(out[i], single[i]) for i in range(b)):
+                return False
+    return True

@@ -525,6 +525,27 @@ def test_the_ground_truth_graph_is_the_same_from_the_k_d_tree(open_ds, monkeypat
     np.testing.assert_array_equal(flat.state_index.search(q, 3)[1], tree.state_index.search(q, 3)[1])
 
 
+def test_the_cached_ground_truth_graph_is_the_built_one_and_a_corrupt_cache_is_rebuilt(open_ds, tmp_path, capsys):
+    env = sim.make("pointmass-open")
+    frames = open_ds.frames("train")[::2]
+    built = ground_truth_graph(env, open_ds, frames)
+    first = ground_truth_graph(env, open_ds, frames, cache_dir=tmp_path)
+    (cached,) = tmp_path.glob("ground_truth_graph-*.npz")
+    again = ground_truth_graph(env, open_ds, frames, cache_dir=tmp_path)
+    for g in (first, again):
+        assert (g.adj != built.adj).nnz == 0 and np.array_equal(g.adj.data, built.adj.data)
+        assert np.array_equal(g.adj.indices, built.adj.indices) and np.array_equal(g.frames, built.frames)
+        assert g.radius == built.radius and g.step_scale == built.step_scale
+        q = open_ds.states[frames[:20]] + 0.004
+        np.testing.assert_array_equal(g.state_index.search(q, 3)[1], built.state_index.search(q, 3)[1])
+    other = ground_truth_graph(env, open_ds, frames[:-1], cache_dir=tmp_path)  # another node set: its own file
+    assert other.n_nodes == len(frames) - 1 and len(list(tmp_path.glob("ground_truth_graph-*.npz"))) == 2
+    cached.write_bytes(b"not an npz")
+    rebuilt = ground_truth_graph(env, open_ds, frames, cache_dir=tmp_path)
+    assert f"{cached}: unreadable" in capsys.readouterr().out
+    assert (rebuilt.adj != built.adj).nnz == 0 and np.load(cached)["indptr"].shape == (len(frames) + 1,)
+
+
 # ---- graph clean-up (eval/cleanup.py) -------------------------------------------------------
 def test_without_edges_drops_both_directions_and_nothing_else():
     from eval.cleanup import without_edges
