@@ -1,6 +1,7 @@
 """The closed loop's evaluation, before and after a change that makes it cheaper: the same jobs, side by side.
 
     python bench/eval_speed.py --task pointmaze-large --data DATA --run RUN --baseline f98ff70 --label lockstep
+    python bench/eval_speed.py ... --reuse-baseline     # the new side again, the baseline's earlier measurement
     python bench/eval_speed.py --table-only
 
 For one (task, seed) it runs what the grid runs for that seed's evaluation — the default pass (every
@@ -116,7 +117,15 @@ def measure(args) -> dict:
         subprocess.run(["git", "worktree", "add", "--detach", str(base_tree), args.baseline], cwd=ROOT, check=True,
                        capture_output=True)
     res = Path(args.work) / "results"
-    sides = {"baseline": run_side(base_tree, args, res / "baseline"), "new": run_side(ROOT, args, res / "new")}
+    same_jobs = [e for e in load(args.out / "eval_speed.json")
+                 if (e["task"], e["label"], e["baseline"]["commit"], e["episodes"], e["methods"], e["episode_set"])
+                 == (args.task, args.label, _rev(base_tree), args.episodes, list(args.methods), args.episode_set)]
+    if args.reuse_baseline and same_jobs and (res / "baseline").exists():  # the baseline code has not changed
+        base = {k: v for k, v in same_jobs[0]["baseline"].items() if k != "commit"}
+        print(f"[eval speed] baseline {_rev(base_tree)}: reusing its measurement of {same_jobs[0]['measured']}")
+    else:
+        base = run_side(base_tree, args, res / "baseline")
+    sides = {"baseline": base, "new": run_side(ROOT, args, res / "new")}
     same = compare(res / "baseline", res / "new")
     return {"task": args.task, "label": args.label, "seed": args.seed, "episode_set": args.episode_set,
             "episodes": args.episodes, "methods": list(args.methods), "data": str(args.data), "run": str(args.run),
@@ -162,6 +171,9 @@ def main(argv=None) -> None:
     ap.add_argument("--label", default="lockstep", help="the change, as the table names it")
     ap.add_argument("--work", type=Path, default=Path("/tmp/eval_speed"), help="worktree and results folder")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--reuse-baseline", action="store_true",
+                    help="keep the baseline side of the entry measured earlier on the same jobs (and its results "
+                         "folder under --work), measure the new side again")
     ap.add_argument("--table-only", action="store_true")
     args = ap.parse_args(argv)
     path = args.out / "eval_speed.json"

@@ -332,7 +332,12 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     goal_images: dict[int, np.ndarray] = {}  # of `es`, drawn once for all its jobs
     out_dir = Path(cfg.results) / cfg.task
     job_cfg = cfg
-    for k, (method, servo) in enumerate(all_jobs):
+    order = list(range(len(all_jobs)))
+    if _take is not None:  # an evaluation process takes the jobs that run one episode at a time first (random):
+        # the longest, they would otherwise be the tail that one process runs while the others wait
+        order.sort(key=lambda k: all_jobs[k][0].planner != "random")
+    for k in order:
+        method, servo = all_jobs[k]
         cfg = job_cfg
         if cfg.cleanup and (method.planner == "oracle" or models is None):
             cfg = dataclasses.replace(cfg, cleanup=False)  # the ground-truth graph has nothing to clean

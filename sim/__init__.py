@@ -6,6 +6,10 @@ import os
 
 # headless rendering (Mesa EGL) unless the user chose; must precede the first `import mujoco`
 os.environ.setdefault("MUJOCO_GL", "egl")
+# Mesa's software rasteriser draws in the calling thread unless the user chose: the images are the same
+# bytes, and a 96 px frame costs less than handing it to rasteriser threads (~14 % of the CPU of 1500
+# point-maze steps, farm-bench, 5 runs; a process per core already keeps the cores busy)
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 from sim.registry import (MANIPULATION, NAVIGATION, TIER_ORDER, TaskTraits, UnknownTaskError, make, register, task_ids,
                           task_info, traits, unregister)

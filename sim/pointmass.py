@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering (Mesa) unless the user chose
+os.environ.setdefault("LP_NUM_THREADS", "0")  # Mesa rasterises in the calling thread (see sim/__init__.py)
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass

@@ -77,3 +77,15 @@ def test_lockstep_writes_the_records_of_one_episode_at_a_time(tmp_path):
     assert summaries[8]["random"]["batch"] == 1 and summaries[8]["oracle"]["batched_localise"] is False
     assert all(s["batch"] == 1 for s in summaries[1].values())
     assert list((tmp_path / "b8" / "pointmass-open" / "gifs").glob("plan2vec-greedy--learned--*--ep0.gif"))
+
+
+def test_the_eval_speed_table_rebuilds_from_its_json_and_its_records_did_not_differ(load_bench):
+    """leaderboard/timings/eval_speed.md is generated from eval_speed.json alone, and every measured
+    change left every record as it was."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "leaderboard" / "timings"
+    bench = load_bench("eval_speed", "eval_speed_bench")
+    entries = bench.load(root / "eval_speed.json")
+    assert entries and bench.table(entries) == (root / "eval_speed.md").read_text()
+    for e in entries:
+        assert e["records"]["records"] > 0 and e["records"]["differing"] == 0 and not e["records"]["missing"], e
