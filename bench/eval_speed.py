@@ -145,16 +145,19 @@ def table(entries: list[dict]) -> str:
              "escape-off pass (learned servo), wall seconds on the machine named, one side after the other alone "
              "on its cores; `records`: compared field by field, times and code version apart.", "",
              "| task | change | episodes | methods | baseline | default pass (s) | escape-off pass (s) | total (s) "
-             "| new | default pass (s) | escape-off pass (s) | total (s) | speed-up | records | differing | CPUs |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| CPU (s) | new | default pass (s) | escape-off pass (s) | total (s) | CPU (s) | speed-up (wall) "
+             "| speed-up (CPU) | records | differing | CPUs |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    def cpu(side):
+        return side["default"]["cpu_s"] + side["escape-off"]["cpu_s"]
     for e in sorted(entries, key=lambda e: (e["task"], e["label"])):
         b, n, r = e["baseline"], e["new"], e["records"]
         eps = f"{e['episodes'] or 'all'} {e['episode_set']}"
         lines.append(f"| {e['task']} | {e['label']} | {eps} | {len(e['methods'])} | {b['commit']} | "
                      f"{b['default']['wall_s']:.0f} | {b['escape-off']['wall_s']:.0f} | {b['total_wall_s']:.0f} | "
-                     f"{n['code']} | {n['default']['wall_s']:.0f} | {n['escape-off']['wall_s']:.0f} | "
-                     f"{n['total_wall_s']:.0f} | **{e['ratio']:.2f}×** | {r['records']} | {r['differing']} | "
-                     f"{e['cpus']} |")
+                     f"{cpu(b):.0f} | {n['code']} | {n['default']['wall_s']:.0f} | {n['escape-off']['wall_s']:.0f} | "
+                     f"{n['total_wall_s']:.0f} | {cpu(n):.0f} | **{e['ratio']:.2f}×** | {cpu(b) / cpu(n):.2f}× | "
+                     f"{r['records']} | {r['differing']} | {e['cpus']} |")
     return "\n".join(lines) + "\n"
 
 
