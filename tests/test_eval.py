@@ -467,6 +467,12 @@ def test_rope_episodes_and_closed_loop_through_the_task_api(tmp_path, monkeypatc
             assert np.isfinite(r["improvement"]) and r["path_length"] == r["steps"]
     # the oracle controller toward the waypoints' states brings the rope closer to its goal
     assert np.mean([r["improvement"] for r in out["oracle"]["records"]]) > 0.2
+    # its two episodes ran side by side (a rope world each, reset by rebuilding and replaying): one at a
+    # time gives the same records
+    assert out["oracle"]["lockstep"]["batch"] == 2 and out["random"]["lockstep"]["batch"] == 1
+    seq = evaluate(dataclasses.replace(cfg, methods=("oracle",), eval_batch=1, gifs=0, results=tmp_path / "seq"),
+                   ds.root, None, None, episode_set=es)[0]
+    assert seq["lockstep"]["batch"] == 1 and _without_times(seq["records"]) == _without_times(out["oracle"]["records"])
     assert list((tmp_path / "res" / "rope" / "gifs").glob("oracle--oracle--*--ep0.gif"))
 
 
