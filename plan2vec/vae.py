@@ -120,17 +120,31 @@ class ConvDecoder(nn.Module):
         return self.deconv(self.fc(z).view(len(z), self.c0, self.h0, self.w0))
 
 
+def broadcast_grid(size: int, min_grid: int = 16) -> int:
+    """The broadcast decoder's grid for square images of `size` px: size / 2^k for the largest k ≥ 1 that
+    leaves a whole number of at least `min_grid` (64 and 128 px: 16, as before; the large maze's 96 px: 24).
+    An odd size has no such grid (an error)."""
+    if size % 2 or size < 2:
+        raise ValueError(f"broadcast decoder: an image of {size} px cannot be doubled up to (an even size is needed)")
+    k = 1
+    while size % 2 ** (k + 1) == 0 and size // 2 ** (k + 1) >= min_grid:
+        k += 1
+    return size // 2 ** k
+
+
 class BroadcastDecoder(nn.Module):
     """Spatial-broadcast decoder (Watters et al. 2019): z tiled over a coarse grid with (x, y) coordinate
     channels → two 3×3 convs → transposed convs up to the image. Renders a small object at a position
     far more easily than a deconv stack that starts from a 4×4 map."""
 
-    def __init__(self, obs_shape, latent_dim: int, grid: int = 16, width: int = 64):
+    def __init__(self, obs_shape, latent_dim: int, grid: int | None = None, width: int = 64):
         super().__init__()
         h, w, c = obs_shape
-        n_up = int(np.log2(h // grid))
-        if grid * 2 ** n_up != h or h != w:
-            raise ValueError(f"broadcast decoder needs square images of size grid·2^k, got {obs_shape}")
+        grid = broadcast_grid(h) if grid is None else int(grid)
+        n_up = int(np.log2(h // grid)) if h >= grid else 0
+        if grid * 2 ** n_up != h or h != w or n_up < 1:
+            raise ValueError(f"broadcast decoder needs square images of size grid·2^k (k ≥ 1), got {obs_shape} "
+                             f"with grid {grid}")
         self.grid = grid
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, grid), torch.linspace(-1, 1, grid), indexing="ij")
         self.register_buffer("coords", torch.stack([xs, ys])[None])

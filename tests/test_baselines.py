@@ -201,3 +201,19 @@ def test_probe_scores_position_not_noise(tiny_ds):
         position_probe(Noise(), type("Rope", (), {"task": "rope"})())
     x = np.random.default_rng(0).normal(size=(100, 3))
     assert np.allclose(linear_r2(x, x[:, :2] * 3 + 1, x, x[:, :2] * 3 + 1), 1.0)
+
+
+@pytest.mark.parametrize("size, grid", [(64, 16), (96, 24), (128, 16)])
+def test_the_broadcast_decoder_renders_every_maze_image_size(size, grid):
+    """The point mazes draw 64, 96 and 128 px images (medium, large, giant): the VAE's decoder builds and
+    returns images of that size for each (96 px was refused, so the large maze had no vae row)."""
+    import torch
+
+    from plan2vec.vae import BroadcastDecoder, broadcast_grid
+    assert broadcast_grid(size) == grid
+    dec = BroadcastDecoder((size, size, 3), 4)
+    assert dec(torch.zeros(2, 4)).shape == (2, 3, size, size)
+    with pytest.raises(ValueError, match="square images"):
+        BroadcastDecoder((size, size + 32, 3), 4)
+    with pytest.raises(ValueError, match="even size"):
+        broadcast_grid(63)
