@@ -114,8 +114,10 @@ def measure(args) -> dict:
     from collect.provenance import code_version, machine_info
     base_tree = Path(args.work) / f"baseline-{args.baseline}"
     if not base_tree.exists():
-        subprocess.run(["git", "worktree", "add", "--detach", str(base_tree), args.baseline], cwd=ROOT, check=True,
-                       capture_output=True)
+        p = subprocess.run(["git", "worktree", "add", "--detach", str(base_tree), args.baseline], cwd=ROOT,
+                           capture_output=True, text=True)
+        if p.returncode != 0:
+            raise SystemExit(f"error: --baseline {args.baseline}: no worktree of it ({p.stderr.strip()})")
     res = Path(args.work) / "results"
     same_jobs = [e for e in load(args.out / "eval_speed.json")
                  if (e["task"], e["label"], e["baseline"]["commit"], e["episodes"], e["methods"], e["episode_set"])
@@ -135,7 +137,12 @@ def measure(args) -> dict:
 
 
 def load(path: Path) -> list[dict]:
-    return json.loads(path.read_text()) if path.exists() else []
+    if not path.exists():
+        return []
+    try:
+        return json.loads(path.read_text())
+    except ValueError as e:
+        raise SystemExit(f"error: {path}: not readable JSON ({e}); restore it from git") from None
 
 
 def table(entries: list[dict]) -> str:

@@ -87,6 +87,8 @@ def check_inputs(cfg: ClosedLoopConfig) -> None:
     """Bad names and paths are errors before anything is collected, trained or written."""
     check_escape(cfg.stuck_window, cfg.stuck_change)
     eval_workers(cfg, 1, 0, 0)  # a negative --eval-workers is an error before any training, not after
+    if cfg.eval_batch < 1:
+        raise SystemExit(f"error: --eval-batch {cfg.eval_batch}: expected at least 1 (1: one episode at a time)")
     if cfg.cleanup_failures < 1 or (cfg.cleanup_episodes is not None and cfg.cleanup_episodes < 1):
         raise SystemExit(f"error: --cleanup-failures must be >= 1 and --cleanup-episodes >= 1 (got "
                          f"{cfg.cleanup_failures}, {cfg.cleanup_episodes})")

@@ -176,11 +176,9 @@ def batching(models, servo, localiser, ds, batch: int) -> None:
                                      lambda: batch_invariant(models.local_encode, [obs], batch)
                                      and search_invariant())
     if isinstance(servo, LearnedServo):
-        if servo.obs_kind == "image":
-            cur, tgt = np.asarray(ds.images[frames]), np.asarray(ds.images[frames[::-1]])
-        else:
-            st = np.asarray(ds.states[frames], np.float32)
-            cur, tgt = st, st[::-1].copy()
+        cur = obs if servo.obs_kind == models.obs_kind else (
+            np.asarray(ds.images[frames]) if servo.obs_kind == "image" else np.asarray(ds.states[frames], np.float32))
+        tgt = cur[::-1].copy()
         servo.batched = _checked(("servo", id(servo.model), batch), servo.model,
                                  lambda: batch_invariant(servo.model.predict, [cur, tgt], batch))
 
@@ -293,6 +291,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     from eval.representations import _data_fingerprint
 
     check_escape(cfg.stuck_window, cfg.stuck_change)
+    if cfg.eval_batch < 1:
+        raise ValueError(f"--eval-batch {cfg.eval_batch}: expected at least 1 (1: one episode at a time)")
     torch.set_num_threads(cfg.eval_threads)
     single_query_threads()
     ds = open_dataset(data)

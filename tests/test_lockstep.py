@@ -89,3 +89,16 @@ def test_the_eval_speed_table_rebuilds_from_its_json_and_its_records_did_not_dif
     assert entries and bench.table(entries) == (root / "eval_speed.md").read_text()
     for e in entries:
         assert e["records"]["records"] > 0 and e["records"]["differing"] == 0 and not e["records"]["missing"], e
+
+
+def test_a_batch_below_one_is_an_error_before_anything_runs(tmp_path):
+    import dataclasses
+
+    from eval.closed_loop import ClosedLoopConfig, check_inputs
+    from eval.evaluation import evaluate
+    cfg = ClosedLoopConfig(task="pointmass-open", eval_batch=0, data=tmp_path / "none", run=tmp_path / "run")
+    with pytest.raises(SystemExit, match="--eval-batch 0: expected at least 1"):
+        check_inputs(cfg)
+    with pytest.raises(ValueError, match="--eval-batch -2"):
+        evaluate(dataclasses.replace(cfg, eval_batch=-2), tmp_path / "none", None, None)
+    assert not (tmp_path / "none").exists() and not (tmp_path / "run").exists()
