@@ -17,6 +17,11 @@ Protocol (docs/EVAL.md):
   (`reset(seed)`); goal = the start after m ~ U{2..6} random pick-and-place moves that touch the
   rope (`sim.rope.random_pick_place`), so a solution of m moves exists; goals closer than
   2 × success_threshold to the start are redrawn; optimal = m moves; budget = 3 m decisions.
+- rope far (`rope-far`, generator `pick-place-far`): 50 episodes; start as for the rope; goal = the first
+  state from move 10 to 20 of a seeded random walk (random_pick_place) at least 0.18 m from the start (walks
+  without one are redrawn), kept when the ground-truth oracle (`env.oracle_action`, one pick-and-place per
+  decision) reaches it within 20 decisions; optimal = min(oracle moves, walk moves); budget =
+  max(3 × oracle moves, 18) decisions (docs/ROPE.md, "The far-goal tier").
 
 CLI:  python -m eval.episodes --task pointmass-open            # write (or check) the file
       python -m eval.episodes --task pointmass-open --verify   # regenerate and compare
@@ -40,6 +45,14 @@ GENERATOR = "eval.episodes/1"
 
 POINTMASS_N, POINTMASS_MIN_GEODESIC, POINTMASS_BUDGET = 100, 0.15, 100
 ROPE_N, ROPE_MOVES, ROPE_BUDGET_FACTOR, ROPE_MIN_START_FACTOR = 50, (2, 6), 3, 2.0
+# The rope's far tier (task rope-far, generator pick-place-far; docs/ROPE.md "The far-goal tier"): the goal is
+# the first state from move 10 to 20 of a seeded random walk that is >= ROPE_FAR_MIN_START from the start
+# (0.18 m: the near dev set's 90th percentile of start distance, 0.17998 m), kept when the ground-truth oracle
+# reaches it within ROPE_FAR_ORACLE_CAP decisions; budget = max(3 x oracle moves, the near tier's largest, 18).
+ROPE_FAR_N, ROPE_FAR_MOVES, ROPE_FAR_ATTEMPTS = 50, (10, 20), 50
+ROPE_FAR_MIN_START = 0.18  # m
+ROPE_FAR_ORACLE_CAP = 20  # oracle decisions a kept goal must be reached in (2x the most a dev sample needed)
+ROPE_FAR_BUDGET_FACTOR, ROPE_FAR_MIN_BUDGET = 3, ROPE_BUDGET_FACTOR * ROPE_MOVES[1]
 
 
 class EpisodeError(RuntimeError):
@@ -156,25 +169,32 @@ def _pointmass_episode(env, seed: int, i: int) -> Episode:
                    start_distance=float(env.state_distance(np.asarray(start["state"]), np.asarray(goal))))
 
 
-def _rope_episode(env, seed: int, i: int) -> Episode:
+def _random_moves(env, info: dict, rng: np.random.Generator, m: int):
+    """m seeded random pick-and-places that move the rope (`sim.rope.random_pick_place`, at most 10 m
+    tries); returns (obs, info) after them, or None on a blow-up or too many picks that missed."""
     from sim.rope import random_pick_place
 
+    moves, tries, obs = 0, 0, None
+    while moves < m and tries < 10 * m:
+        tries += 1
+        obs, _, terminated, _, info = env.step(random_pick_place(info["state"].reshape(-1, 2), rng))
+        if terminated or info.get("invalid", False):
+            return None
+        moves += bool(info.get("moved", True))
+    return (obs, info) if moves >= m else None
+
+
+def _rope_episode(env, seed: int, i: int) -> Episode:
     for attempt in range(50):
         rng = np.random.default_rng(np.random.SeedSequence([seed, i, attempt]))
         reset_seed = int(rng.integers(2 ** 31))
         _, info = env.reset(seed=reset_seed)
         start, s0 = env.reset_spec(), info["state"].copy()
         m = int(rng.integers(ROPE_MOVES[0], ROPE_MOVES[1] + 1))
-        moves, bad, tries = 0, False, 0
-        while moves < m and tries < 10 * m:
-            tries += 1
-            obs, _, terminated, _, info = env.step(random_pick_place(info["state"].reshape(-1, 2), rng))
-            if terminated or info.get("invalid", False):
-                bad = True
-                break
-            moves += bool(info.get("moved", True))
-        if bad or moves < m:
+        done = _random_moves(env, info, rng, m)
+        if done is None:
             continue
+        obs, info = done
         goal = info["state"].copy()
         d0 = float(env.state_distance(s0, goal))
         if d0 < ROPE_MIN_START_FACTOR * env.success_threshold:
@@ -183,6 +203,84 @@ def _rope_episode(env, seed: int, i: int) -> Episode:
                        optimal=float(m), budget=ROPE_BUDGET_FACTOR * m, goal_image_sha256=image_sha256(obs),
                        start_distance=d0, extra={"goal_moves": m, "attempt": attempt})
     raise EpisodeError(f"rope episode {i}: no valid goal in 50 attempts")
+
+
+def goal_rollout(env, start: dict, goal_state, cap: int, act=None) -> dict:
+    """Roll a policy from a start reset spec toward a goal state until success or `cap` decisions.
+
+    act(info) -> action, where info is the env's last info (its "state" and "goal_state"); default the
+    ground-truth oracle, `env.oracle_action(goal)`: one pick-and-place per decision. Returns
+    {"steps": decisions to success (0: the start succeeds), or None when it did not succeed within `cap`
+    or the rope blew up; "distances": the distance to the goal after the reset and after each decision;
+    "lengths": each action's |place - pick| (m); "invalid": whether the rope blew up}."""
+    goal = np.asarray(goal_state, dtype=np.float64)
+    act = act or (lambda info: env.oracle_action(goal))
+    _, info = env.reset(options={"start": start, "goal_state": goal})
+    out = {"steps": 0 if info["success"] else None, "distances": [float(info["distance"])], "lengths": [],
+           "invalid": False}
+    for t in range(cap if not info["success"] else 0):
+        a = np.asarray(act(info), dtype=np.float64)
+        _, _, terminated, _, info = env.step(a)
+        out["lengths"].append(float(np.linalg.norm(a[2:4] - a[:2])))
+        if terminated or info.get("invalid", False):
+            out["invalid"] = True
+            break
+        out["distances"].append(float(info["distance"]))
+        if info["success"]:
+            out["steps"] = t + 1
+            break
+    return out
+
+
+def rope_far_budget(oracle_moves: int) -> int:
+    """The far tier's decision budget for a goal the oracle reaches in `oracle_moves` decisions:
+    max(ROPE_FAR_BUDGET_FACTOR x oracle moves, ROPE_FAR_MIN_BUDGET)."""
+    if isinstance(oracle_moves, bool) or not isinstance(oracle_moves, (int, np.integer)) or oracle_moves < 1:
+        raise EpisodeError(f"rope far budget: oracle moves must be an integer >= 1, got {oracle_moves!r}")
+    return max(ROPE_FAR_BUDGET_FACTOR * int(oracle_moves), ROPE_FAR_MIN_BUDGET)
+
+
+def _rope_far_candidate(env, seed: int, i: int, attempt: int):
+    """Attempt `attempt` of far episode i: a seeded random walk from the start (`reset(seed)`) of at most
+    ROPE_FAR_MOVES[1] moves; the goal is its first state from move ROPE_FAR_MOVES[0] on that is at least
+    ROPE_FAR_MIN_START from the start. Returns (start spec, start state, goal obs, goal info, moves k),
+    "near" when no state of the walk is far enough, or "invalid" on a blow-up."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, i, attempt]))
+    _, info = env.reset(seed=int(rng.integers(2 ** 31)))
+    start, s0 = env.reset_spec(), info["state"].copy()
+    for k in range(1, ROPE_FAR_MOVES[1] + 1):
+        done = _random_moves(env, info, rng, 1)
+        if done is None:
+            return "invalid"
+        obs, info = done
+        if k >= ROPE_FAR_MOVES[0] and env.state_distance(s0, info["state"]) >= ROPE_FAR_MIN_START:
+            return start, s0, obs, info, k
+    return "near"
+
+
+def _rope_far_episode(env, seed: int, i: int) -> Episode:
+    """Far episode i: the first attempt whose walk reaches a far goal (`_rope_far_candidate`) that the
+    oracle then reaches within ROPE_FAR_ORACLE_CAP decisions; optimal = min(the oracle's decisions, the walk's
+    moves k: both reach the goal), budget = rope_far_budget(the oracle's decisions). `extra["rejected"]` counts
+    the attempts redrawn before it, by reason."""
+    rejected = {"invalid": 0, "near": 0, "oracle": 0}
+    for attempt in range(ROPE_FAR_ATTEMPTS):
+        cand = _rope_far_candidate(env, seed, i, attempt)
+        if isinstance(cand, str):
+            rejected[cand] += 1
+            continue
+        start, s0, obs, info, k = cand
+        goal, goal_spec = info["state"].copy(), env.reset_spec()
+        moves = goal_rollout(env, start, goal, ROPE_FAR_ORACLE_CAP)["steps"]
+        if not moves:  # None: not reached (or a blow-up); 0 cannot happen (the goal is far from the start)
+            rejected["oracle"] += 1
+            continue
+        return Episode(id=i, start=start, goal_state=[float(v) for v in goal], goal_spec=goal_spec,
+                       optimal=float(min(moves, k)), budget=rope_far_budget(moves), goal_image_sha256=image_sha256(obs),
+                       start_distance=float(env.state_distance(s0, goal)),
+                       extra={"goal_moves": k, "oracle_moves": moves, "attempt": attempt, "rejected": rejected})
+    raise EpisodeError(f"rope far episode {i}: no goal both far (>= {ROPE_FAR_MIN_START} m) and reached by the "
+                       f"oracle within {ROPE_FAR_ORACLE_CAP} decisions in {ROPE_FAR_ATTEMPTS} attempts ({rejected})")
 
 
 def protocol(task: str) -> dict:
@@ -196,6 +294,16 @@ def protocol(task: str) -> dict:
         return {"n": POINTMASS_N, "min_geodesic": POINTMASS_MIN_GEODESIC, "budget": POINTMASS_BUDGET,
                 "success": "||position - goal|| < 0.04 at any step", "optimal": "geodesic (m)",
                 "start": "uniform in free space, velocity 0", "goal": "uniform in free space"}
+    if _generator(task) == "pick-place-far":
+        return {"n": ROPE_FAR_N, "generator": "pick-place-far", "walk_moves": list(ROPE_FAR_MOVES),
+                "min_start_distance": ROPE_FAR_MIN_START, "oracle_cap": ROPE_FAR_ORACLE_CAP,
+                "start": "env.reset(seed) (seeded random rope)",
+                "goal": f"the first state from move {ROPE_FAR_MOVES[0]} to {ROPE_FAR_MOVES[1]} of a seeded random "
+                        f"pick-and-place walk (sim.rope.random_pick_place) at least {ROPE_FAR_MIN_START} m from the "
+                        f"start, kept when env.oracle_action reaches it within {ROPE_FAR_ORACLE_CAP} decisions",
+                "budget": f"max({ROPE_FAR_BUDGET_FACTOR} x oracle moves, {ROPE_FAR_MIN_BUDGET})",
+                "success": "mirror mean keypoint distance < env.success_threshold",
+                "optimal": "min(oracle moves, walk moves)"}
     return {"n": ROPE_N, "goal_moves": list(ROPE_MOVES), "budget": f"{ROPE_BUDGET_FACTOR} x goal moves",
             "min_start_distance": f"{ROPE_MIN_START_FACTOR} x success_threshold",
             "success": "mirror mean keypoint distance < env.success_threshold", "optimal": "goal moves",
@@ -241,6 +349,7 @@ def _maze_practice_episode(env, seed: int, i: int) -> Episode:
 
 # episode generator name (a task trait) -> (make(env, seed, i) -> Episode, default number of episodes)
 GENERATORS = {"free-space": (_pointmass_episode, POINTMASS_N), "pick-place-moves": (_rope_episode, ROPE_N),
+              "pick-place-far": (_rope_far_episode, ROPE_FAR_N),
               "ogbench-tasks": (_ogbench_episode, 5 * OGBENCH_JITTERS)}
 
 

@@ -30,7 +30,9 @@ class TaskTraits:
     """frames per data-set shard (small where a frame is slow to make, so resume is fine-grained)"""
     episodes: str
     """evaluation-episode generator of eval/episodes.py: 'free-space' (start and goal uniform in free
-    space, geodesic apart) or 'pick-place-moves' (goal = start after random moves)"""
+    space, geodesic apart), 'ogbench-tasks' (OGBench's five tasks of a maze), 'pick-place-moves' (goal =
+    start after 2-6 random moves) or 'pick-place-far' (goal = start after 10-20 random moves, far from it
+    and reached by the oracle)"""
     path_cost: str
     """SPL path length per decision step: 'position' (‖Δ position‖, metres) or 'step' (1 per decision)"""
     inverse_model: str
@@ -41,6 +43,12 @@ class TaskTraits:
     """the state is a keypoint chain without head or tail (its reverse is the same state)"""
     grid_frames: int = 20000
     """frames of the task's default data set (the main job's and the leaderboard grid's)"""
+    data_task: str = ""
+    """the task whose data sets this one learns from ('' = its own id). A task that differs from another
+    only in its evaluation episodes (rope-far from rope: the same env, collection policy and seeds) names
+    it: a collection's shards do not depend on the task id, but its meta.json ("task", in the data set's
+    resume identity) and default folder `data/<task>-n<frames>-s<seed>` do. Read by nothing yet: the closed
+    loop and the grid still collect and train per task id (docs/ROPE.md, "The far-goal tier")"""
 
 
 NAVIGATION = TaskTraits(family="navigation", collect_policy="sticky-uniform", shard_frames=1000,

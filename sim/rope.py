@@ -508,3 +508,8 @@ def make_rope(**kwargs) -> RopeEnv:
 
 register("rope", make_rope, "PyBullet mass-spring soft-body rope on a table, pick-and-place, 64x64 top-down",
          tags=("pybullet", "soft-body", "rope", "pick-and-place"), traits=MANIPULATION, tier="rope")
+# The far-goal tier: the same env, collection and data as `rope`; only the evaluation episodes differ
+# (goals 10-20 random moves away, far from the start and reached by the oracle; docs/ROPE.md)
+register("rope-far", make_rope, "the rope task with far goals (10-20 random pick-and-places away; same env and data "
+         "as rope)", tags=("pybullet", "soft-body", "rope", "pick-and-place", "far-goals"),
+         traits=dataclasses.replace(MANIPULATION, episodes="pick-place-far", data_task="rope"), tier="rope")
