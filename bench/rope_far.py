@@ -231,6 +231,7 @@ def figure(pairs: int = 4, out: Path = FIGURE) -> Path:
                 a, b = axes[r, 2 * j], axes[r, 2 * j + 1]
                 a.imshow(start, interpolation="nearest")
                 a.plot(line[:, 1] - 0.5, line[:, 0] - 0.5, color="#1f5fd0", lw=1.2)
+                a.set_xlim(-0.5, start.shape[1] - 0.5), a.set_ylim(start.shape[0] - 0.5, -0.5)  # a goal may leave the view
                 b.imshow(goal, interpolation="nearest")
                 a.set_title(f"{task} #{ep.id} start", fontsize=6.5)
                 b.set_title(f"goal: {ep.start_distance:.2f} m, {ep.optimal:.0f} mv, b {ep.budget}", fontsize=6.5)

@@ -81,20 +81,33 @@ def test_regenerating_one_far_episode_gives_the_files(far_sets):
         env.close()
 
 
-def test_bad_inputs_name_the_problem(tmp_path):
+@pytest.fixture(scope="module")
+def bench():
+    from importlib import util
+    spec = util.spec_from_file_location("rope_far_bench", E.ROOT / "bench" / "rope_far.py")
+    mod = util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_committed_table_rebuilds_from_its_json(bench, far_sets):
+    kept = bench.read_kept()
+    assert bench.table(kept) == bench.TABLE.read_text(), "python bench/rope_far.py --table-only"
+    for kind, res in kept["sets"].items():  # measured on the committed episode files
+        assert res["fingerprints"]["rope-far"] == far_sets[kind].fingerprint() and res["n"] == E.ROPE_FAR_N
+        assert res["policies"]["oracle"]["reached"] == E.ROPE_FAR_N  # every kept goal: the oracle within its budget
+
+
+def test_bad_inputs_name_the_problem(tmp_path, bench, monkeypatch):
     for bad in (0, -3, 2.5, True):
         with pytest.raises(E.EpisodeError, match="oracle moves must be an integer >= 1"):
             E.rope_far_budget(bad)
     assert (E.rope_far_budget(1), E.rope_far_budget(6), E.rope_far_budget(7)) == (18, 18, 21)
-    from importlib import util
-    spec = util.spec_from_file_location("rope_far_bench", E.ROOT / "bench" / "rope_far.py")
-    bench = util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
     with pytest.raises(SystemExit, match="--episodes 0: expected at least 1"):
         bench.main(["--episodes", "0"])
     bad = tmp_path / "rope_far.json"
     bad.write_text(json.dumps({"rows": []}))
-    bench.JSON = bad
+    monkeypatch.setattr(bench, "JSON", bad)
     with pytest.raises(SystemExit, match="is not a rope_far measurement file"):
         bench.read_kept()
     assert bench.wilson(0, 50) == [0.0, pytest.approx(3.8416 / 53.8416, abs=1e-4)]  # z^2 / (n + z^2)
