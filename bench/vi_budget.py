@@ -9,7 +9,14 @@ after `--` (so every variant of a base shares one local metric and one graph), t
 `leaderboard/scale/vi_budget/<task>-n<nodes>-<name>.json`: the command, the nodes, the updates, value
 iteration's seconds, the final graph planning success (held-out pairs, horizon 50; with and without
 revisits) and the learning curve from log.csv. The table `leaderboard/scale/vi_budget.md` is rebuilt from
-every kept file. Seconds are only comparable between rows that ran alone on the cores (the `load` column:
+every kept file.
+
+    python bench/vi_budget.py --keep RUN... --dev-eval --inverse-model SERVO.pt
+
+`--dev-eval` also runs the closed loop that the graph score stands in for: plan2vec/greedy and dijkstra
+with the learned servo on the task's dev episodes (`eval/closed_loop.py --episode-set dev`, results under
+`--dev-results`, reused when already there), and keeps their success in the row (`--dev-results DIR` alone
+reads results made before). Seconds are only comparable between rows that ran alone on the cores (the `load` column:
 the 1-minute load average at the run's start and end).
 """
 from __future__ import annotations
@@ -51,7 +58,7 @@ def run_variant(base: Path, name: str, args: list[str], seed: int = 0, threads: 
     return record(run, name, args)
 
 
-def record(run: Path, name: str, args: list[str]) -> dict:
+def record(run: Path, name: str, args: list[str], dev: dict | None = None) -> dict:
     s = json.loads((run / "summary.json").read_text())
     cfg = json.loads((run / "config.json").read_text())["config"]
     curve = []
@@ -75,9 +82,44 @@ def record(run: Path, name: str, args: list[str]) -> dict:
         rec["args"] = old.get("args", rec["args"])
         if "note" in old:
             rec["note"] = old["note"]
+        if dev is None and "dev_closed_loop" in old:
+            dev = old["dev_closed_loop"]
+    if dev:
+        rec["dev_closed_loop"] = dev
     from collect import atomic
     atomic.write_json(path, rec)
     return rec
+
+
+DEV_METHODS = ("plan2vec/greedy", "dijkstra")
+
+
+def dev_closed_loop(run: Path, results: Path, inverse_model: Path | None = None, evaluate: bool = False) -> dict | None:
+    """Dev-episode success of DEV_METHODS (learned servo) on this run: evaluated first when `evaluate`, then
+    read from the result summaries under `results` whose `run` is this folder (symlinks resolved)."""
+    cfg = json.loads((run / "config.json").read_text())
+    task = cfg["data_meta"]["task"]
+    if evaluate:
+        cmd = [sys.executable, str(ROOT / "eval" / "closed_loop.py"), "--task", task, "--data", cfg["data"],
+               "--run", str(run), "--episode-set", "dev", "--methods", *DEV_METHODS, "--servos", "learned",
+               "--references", "--gifs", "0", "--results", str(results), "--no-prepare"]
+        if inverse_model is not None:
+            cmd += ["--inverse-model", str(inverse_model)]
+        print(" ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True, cwd=ROOT)
+    out = {}
+    for f in sorted((Path(results) / task).glob("*--learned--*.summary.json")):
+        try:
+            s = json.loads(f.read_text())
+        except ValueError as e:
+            raise SystemExit(f"error: {f} is not valid JSON ({e}): delete it and evaluate again") from e
+        if s.get("episode_set") != "dev" or s.get("method") not in DEV_METHODS:
+            continue
+        if Path(s.get("run", "")).resolve() != run.resolve():
+            continue
+        out[s["method"]] = {"success": s["success"], "episodes": s["episodes"], "servo": "learned",
+                            "inverse_model_sha": s.get("inverse_model_sha"), "code_version": s.get("code_version")}
+    return out or None
 
 
 HORIZONS = (50, 100, 200)
@@ -123,8 +165,8 @@ def table() -> str:
              "`--keep RUN` re-records a row whose run folder is still there).", "",
              "| task | nodes | variant | arguments | targets | d | updates | value iteration s | success | plain | "
              "success at ¼ / ½ / ¾ of the updates | φ at 50 / 100 / 200 hops | xy at 50 / 100 / 200 hops | "
-             "optimal hops p50 / p90 / max | load (start → end) | code |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "optimal hops p50 / p90 / max | closed loop, dev: plan2vec/greedy (dijkstra) | load (start → end) | code |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in recs:
         c = r["curve"]
         at = []
@@ -135,7 +177,7 @@ def table() -> str:
         lines.append(f"| {r['task']} | {r['nodes']} | {r['name']} | `{' '.join(r['args']) or '(defaults)'}` | {r['targets']} | "
                      f"{r['latent_dim']} | {r['updates']} | {r['value_iteration_s']:.0f} | {r['success']:.3f} | "
                      f"{r['success_plain']:.3f} | {' / '.join(at)} | {_hz(r, 'phi')} | {_hz(r, 'positions')} | "
-                     f"{_hops(r)} | "
+                     f"{_hops(r)} | {_dev(r)} | "
                      f"{load[0]} → {load[1]} | {r.get('code_version')} |")
     return "\n".join(lines) + "\n"
 
@@ -145,6 +187,15 @@ def _hz(r: dict, key: str) -> str:
     if "horizons" not in r:
         return "–"
     return " / ".join(f"{r['horizons'][str(h)][key]:.2f}" for h in HORIZONS)
+
+
+def _dev(r: dict) -> str:
+    """plan2vec/greedy's dev-episode success in % with dijkstra's on the same graph in brackets ('–': not run)."""
+    d = r.get("dev_closed_loop") or {}
+    if "plan2vec/greedy" not in d:
+        return "–"
+    p = f"{100 * d['plan2vec/greedy']['success']:.0f} %"
+    return p + (f" ({100 * d['dijkstra']['success']:.0f} %)" if "dijkstra" in d else "")
 
 
 def _hops(r: dict) -> str:
@@ -159,6 +210,12 @@ def main(argv=None) -> None:
     ap.add_argument("--name", help="variant name (its run folder: <base>/../<name>)")
     ap.add_argument("--table-only", action="store_true", help="rebuild the table from the kept files")
     ap.add_argument("--keep", type=Path, nargs="*", default=[], help="record these finished variant folders (name = folder name)")
+    ap.add_argument("--dev-eval", action="store_true", help="also evaluate plan2vec/greedy and dijkstra on the dev "
+                    "episodes (learned servo) and keep their success in the row")
+    ap.add_argument("--dev-results", type=Path, default=None, help="results root of those dev evaluations "
+                    "(default: <run>/dev_results); given alone, reads them without evaluating")
+    ap.add_argument("--inverse-model", type=Path, default=None, help="inverse model of the learned servo "
+                    "(default: RUN/inverse_model.pt)")
     ap.add_argument("args", nargs="*", help="plan2vec.train arguments of the variant (after --)")
     a = ap.parse_args(argv)
     for run in a.keep:
@@ -173,11 +230,18 @@ def main(argv=None) -> None:
             if cmd[i] not in ("--no-figures", "--no-progress", "--resume"):
                 args.append(cmd[i])
             i += 1
-        print(record(run, run.name, args)["success"])
+        dev = None
+        if a.dev_eval or a.dev_results:
+            dev = dev_closed_loop(run, a.dev_results or run / "dev_results", a.inverse_model, a.dev_eval)
+        print(record(run, run.name, args, dev)["success"])
     if not a.table_only and not a.keep:
         if not a.base or not a.name:
             raise SystemExit("error: give --base and --name (or --table-only)")
         r = run_variant(a.base, a.name, a.args)
+        if a.dev_eval or a.dev_results:
+            run = Path(a.base).parent / a.name
+            r = record(run, a.name, a.args, dev_closed_loop(run, a.dev_results or run / "dev_results",
+                                                            a.inverse_model, a.dev_eval))
         print(f"{r['name']}: success {r['success']:.3f} (plain {r['success_plain']:.3f}), {r['updates']} updates, "
               f"{r['value_iteration_s']:.0f} s")
     from collect import atomic

@@ -397,6 +397,34 @@ def bellman_targets(t: Transitions, tables: GraphTables, target_latents: np.ndar
 
 
 # ---------------------------------------------------------------------------------------------
+# the graph's hop range (what the value-iteration budget follows)
+HOP_RANGE_SOURCES, HOP_RANGE_SEED, HOP_RANGE_QUANTILE = 32, 0, 0.99
+
+
+def hop_range(adj, sources: int = HOP_RANGE_SOURCES, seed: int = HOP_RANGE_SEED,
+              quantile: float = HOP_RANGE_QUANTILE) -> dict:
+    """How many hops values must travel on this graph: breadth-first hop counts from `sources` nodes drawn
+    with `seed` to every node they reach; returns dict(p99 = the `quantile` of those counts (the graph's
+    hop diameter, robust to one far node), max, p50, sources, seed). The draw depends on the graph alone, so
+    one graph always gets one budget. Cost: `sources` breadth-first searches (~0.1 s each at 100k nodes)."""
+    from scipy.sparse.csgraph import shortest_path
+
+    a = sp.csr_matrix(adj)
+    n = a.shape[0]
+    if n == 0:
+        raise ValueError("hop_range: the graph has no nodes")
+    if sources < 1:
+        raise ValueError(f"hop_range: sources must be >= 1, got {sources}")
+    src = np.random.default_rng(seed).choice(n, size=min(sources, n), replace=False)
+    d = shortest_path(a, unweighted=True, directed=False, indices=src)
+    d = d[np.isfinite(d) & (d > 0)]
+    if d.size == 0:
+        return {"p99": 0.0, "max": 0.0, "p50": 0.0, "sources": int(len(src)), "seed": seed, "quantile": quantile}
+    return {"p99": float(np.quantile(d, quantile)), "max": float(d.max()), "p50": float(np.median(d)),
+            "sources": int(len(src)), "seed": seed, "quantile": quantile}
+
+
+# ---------------------------------------------------------------------------------------------
 # graph planning success (the reusable score)
 def graph_planning_success(adj, node_latents, starts, goals, horizon: int, tables: GraphTables | None = None,
                            avoid_revisits: bool = True) -> dict:

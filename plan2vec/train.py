@@ -50,7 +50,7 @@ from plan2vec.local_metric import LocalMetricConfig
 from plan2vec.nets import pick_device, seed_torch
 from plan2vec.value_sweeps import GoalBank, goal_values, latent_values
 from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
-                                    edge_costs, graph_planning_success, play, sample_pairs, transitions_from_games)
+                                    edge_costs, graph_planning_success, hop_range, play, sample_pairs, transitions_from_games)
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ["step", "epoch", "wall_s", "loss", "v_mean", "target_mean", "game_reached", "game_hops",
@@ -62,11 +62,14 @@ class ValueIterationConfig:
 
     updates: int | None = None
     """total gradient steps (`--resume` continues the count up to this); default (None): the budget rule
-    `budget_updates(nodes)` = 8000 × max(1, round(√(nodes / 90 000))): 8000 up to 200k nodes (binary and
-    local-metric costs converge in ~2000 on the point-mass rooms, metric (gt) costs need ~7000, the 90k-node
-    medium maze levels off between 4000 and 8000: leaderboard/scale/vi_budget.md), 24 000 at 900k
-    (docs/PLAN2VEC_FIGURES.md, "Value iteration at scale"). The graph has at most 100k nodes by default
-    (--graph.max-nodes), so the rule gives 8000 unless the cap is lifted"""
+    `budget_updates(nodes, hop range)` = 8000 × max(1, round(√(nodes / 90 000))) × max(1, hop range / 36), in
+    whole 2000s: 8000 for every graph up to 200k nodes that spans at most the medium maze's 36 hops (the rooms,
+    the medium maze; binary and local-metric costs converge in ~2000 on the rooms, metric (gt) costs need
+    ~7000, the 90k-node medium maze levels off between 4000 and 8000), 14 000 for the large maze's 61-hop
+    graph (8000 left φ's greedy walk far behind dijkstra there), 24 000 at 900k nodes
+    (leaderboard/scale/vi_budget.md; docs/PLAN2VEC_FIGURES.md, "Value iteration at scale"). The graph has at
+    most 100k nodes by default (--graph.max-nodes). config.json and summary.json record the rule, the hop
+    range and the budget it gave"""
     updates_per_epoch: int = 10
     """gradient steps per epoch; the node-latent cache is refreshed and new games played every epoch
     (values propagate about one hop per refresh, so short epochs converge in fewer gradient steps)"""
@@ -168,17 +171,29 @@ def _atomic_torch(path: Path, obj) -> None:
 
 
 BUDGET_BASE_UPDATES, BUDGET_BASE_NODES = 8000, 90_000
+BUDGET_BASE_HOPS = 36  # hop range (p99, plan2vec.planning_game.hop_range) of the 90k-node medium maze's graph
+BUDGET_QUANTUM = 2000
+BUDGET_RULE = "8000 × max(1, round(√(nodes / 90000))) × max(1, hop range / 36), in whole 2000s"
 
 
-def budget_updates(n_nodes: int) -> int:
-    """The value-iteration budget rule: 8000 × max(1, round(√(n_nodes / 90 000))) gradient steps.
+def budget_updates(n_nodes: int, hops: float | None = None) -> int:
+    """The value-iteration budget rule: 8000 × max(1, round(√(n_nodes / 90 000))) × max(1, hops / 36)
+    gradient steps, rounded to whole multiples of 2000.
 
-    8000 is where graph planning success of the 90k-node medium maze has levelled off (it is about the same at
-    4000, 6000 and 8000 updates: leaderboard/scale/vi_budget.md, from bench/vi_budget.py); the square root
-    follows the graph: with the same games per update, the (start, goal) pairs per node shrink as 1/N, and
-    the values' hop range (the diameter in hops) barely grows with density (mean held-out hops 20 at 90k,
-    22 at 900k nodes), so the budget grows slower than N. Rounded to whole multiples of 8000."""
-    return BUDGET_BASE_UPDATES * max(1, round(float(np.sqrt(n_nodes / BUDGET_BASE_NODES))))
+    - 8000 is where graph planning success of the 90k-node medium maze has levelled off (about the same at
+      4000, 6000 and 8000 updates: leaderboard/scale/vi_budget.md, from bench/vi_budget.py).
+    - The square root follows the node count: with the same games per update, the (start, goal) pairs per
+      node shrink as 1/N, while the hop range barely grows with density (mean held-out hops 20 at 90k, 22 at
+      900k nodes), so the budget grows slower than N.
+    - `hops` is the graph's hop range (`plan2vec.planning_game.hop_range`, p99 of breadth-first hops): values
+      travel about one hop per node-latent refresh, so a graph whose far pairs are farther apart than the
+      medium maze's (36 hops) needs proportionally more updates. The large maze's graph spans 61 hops; there
+      8000 updates left φ's greedy walk at half the dijkstra success on the dev episodes
+      (docs/PLAN2VEC_FIGURES.md, "The budget follows the hop range"). Every room (25-35 hops) and the
+      medium maze keep 8000. `hops=None` (not measured) counts as the base."""
+    base = BUDGET_BASE_UPDATES * max(1, round(float(np.sqrt(n_nodes / BUDGET_BASE_NODES))))
+    factor = max(1.0, float(hops) / BUDGET_BASE_HOPS) if hops is not None else 1.0
+    return int(BUDGET_QUANTUM * max(1, round(base * factor / BUDGET_QUANTUM)))
 
 
 LAZY_CACHE_FROM = 200_000  # nodes: from here up the target latents are computed for the nodes an epoch reads
@@ -247,7 +262,7 @@ class ValueIteration:
             raise ValueError("PlanningGameConfig.gamma is None: resolve it first (planning_game.default_gamma(reward))")
         self.tables, self.variant = tables, variant
         if vi.updates is None:  # the budget rule for this graph
-            vi = dataclasses.replace(vi, updates=budget_updates(tables.n))
+            vi = dataclasses.replace(vi, updates=budget_updates(tables.n, hop_range(tables.cost_csr)["p99"]))
         self.game, self.vi = game, vi
         self.device = device if isinstance(device, torch.device) else pick_device(device)
         seed_torch(seed)
@@ -594,8 +609,9 @@ def train(cfg: TrainConfig) -> dict:
     else:
         node_obs, feats = _observations(ds, cfg.obs, frames), None  # in RAM: every update reads a batch
 
-    budget = {"rule": "8000 × max(1, round(√(nodes / 90000)))", "nodes": int(len(frames)),
-              "updates": budget_updates(len(frames)), "given": cfg.vi.updates}
+    hops = hop_range(graph.adj)
+    budget = {"rule": BUDGET_RULE, "nodes": int(len(frames)), "hop_range": hops,
+              "updates": budget_updates(len(frames), hops["p99"]), "given": cfg.vi.updates}
     if cfg.vi.updates is None:  # the rule; config.json records the value used
         cfg.vi.updates = budget["updates"]
         _atomic_json(out / "config.json", {**json.loads((out / "config.json").read_text()), "config": asdict(cfg),

@@ -367,3 +367,27 @@ def test_budget_rule_grows_with_the_graph_in_whole_multiples():
     assert got[:4] == [8000] * 4  # the rooms (18k nodes) and the 100k mazes keep the 8000 measured there
     assert got[5] == 24_000 and got[6] == 56_000
     assert all(a <= b for a, b in zip(got, got[1:])) and all(g % 8000 == 0 for g in got)
+    # the hop range: graphs no wider than the medium maze's (36 hops) keep the node rule, wider ones get more
+    assert [budget_updates(90_000, h) for h in (25, 36, 37)] == [8000, 8000, 8000]
+    assert budget_updates(90_000, 61) == 14_000 and budget_updates(90_000, 72) == 16_000  # the large maze: 61
+    assert budget_updates(900_000, 72) == 48_000 and all(budget_updates(90_000, h) % 2000 == 0 for h in range(1, 200))
+
+
+def test_hop_range_measures_how_far_values_must_travel():
+    from plan2vec.planning_game import hop_range
+
+    def path(n):
+        i = np.arange(n - 1)
+        return sp.coo_matrix((np.ones(n - 1), (i, i + 1)), shape=(n, n)).tocsr()
+
+    p = hop_range(path(101), sources=101)
+    assert p["max"] == 100 and 85 <= p["p99"] <= 95 and 25 <= p["p50"] <= 40  # pairs d apart: ∝ n − d
+    ring = path(100).tolil()
+    ring[99, 0] = 1
+    r = hop_range(ring.tocsr(), sources=100)
+    assert r["max"] == 50 and r["p99"] <= 50  # closing the loop halves the range
+    assert hop_range(path(101)) == hop_range(path(101))  # seeded sources: one graph, one budget
+    with pytest.raises(ValueError, match="no nodes"):
+        hop_range(sp.csr_matrix((0, 0)))
+    with pytest.raises(ValueError, match="sources"):
+        hop_range(path(5), sources=0)
