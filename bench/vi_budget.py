@@ -101,10 +101,10 @@ def dev_closed_loop(run: Path, results: Path, inverse_model: Path | None = None,
     task = cfg["data_meta"]["task"]
     if evaluate:
         cmd = [sys.executable, str(ROOT / "eval" / "closed_loop.py"), "--task", task, "--data", cfg["data"],
-               "--run", str(run), "--episode-set", "dev", "--methods", *DEV_METHODS, "--servos", "learned",
-               "--references", "--gifs", "0", "--results", str(results), "--no-prepare"]
-        if inverse_model is not None:
-            cmd += ["--inverse-model", str(inverse_model)]
+               "--run", str(run.absolute()), "--episode-set", "dev", "--methods", *DEV_METHODS, "--servos", "learned",
+               "--references", "--gifs", "0", "--results", str(Path(results).absolute()), "--no-prepare"]
+        if inverse_model is not None:  # paths absolute: the evaluation runs from the project root
+            cmd += ["--inverse-model", str(Path(inverse_model).absolute())]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     out = {}

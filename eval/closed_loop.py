@@ -76,11 +76,15 @@ def frames_of(cfg) -> int:
 
 
 def default_data(cfg: ClosedLoopConfig) -> Path:
-    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{cfg.task}-n{frames_of(cfg)}-s{data_seed(cfg)}"
+    """--data, or data/<data task>-n<frames>-s<data seed> (the data task: sim.data_task, e.g. rope for rope-far)."""
+    import sim
+    return Path(cfg.data) if cfg.data else ROOT / "data" / f"{sim.data_task(cfg.task)}-n{frames_of(cfg)}-s{data_seed(cfg)}"
 
 
 def default_run(cfg: ClosedLoopConfig) -> Path:
-    return Path(cfg.run) if cfg.run else ROOT / "runs" / cfg.task / f"main-n{frames_of(cfg)}-s{cfg.seed}"
+    """--run, or runs/<data task>/main-n<frames>-s<seed>: a task that learns from another's data shares its run."""
+    import sim
+    return Path(cfg.run) if cfg.run else ROOT / "runs" / sim.data_task(cfg.task) / f"main-n{frames_of(cfg)}-s{cfg.seed}"
 
 
 def check_inputs(cfg: ClosedLoopConfig) -> None:

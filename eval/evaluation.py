@@ -296,8 +296,9 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     torch.set_num_threads(cfg.eval_threads)
     single_query_threads()
     ds = open_dataset(data)
-    if ds.task != cfg.task:
-        raise SystemExit(f"error: {data} holds {ds.task!r}, not {cfg.task!r}")
+    if ds.task not in (cfg.task, sim.data_task(cfg.task)):
+        want = " or ".join(repr(t) for t in dict.fromkeys((cfg.task, sim.data_task(cfg.task))))
+        raise SystemExit(f"error: {data} holds {ds.task!r}, not {want}")
     all_jobs = jobs(cfg)
     es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
                                                                       progress=cfg.progress)

@@ -460,6 +460,7 @@ def applies(method: str, task: str) -> bool:
 def run_grid(cfg: LeaderboardConfig) -> dict:
     """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
     --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
+    import sim
     from eval.closed_loop import ClosedLoopConfig, task_frames
 
     root = Path(cfg.root).resolve()
@@ -492,13 +493,14 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
         if not keep:
             continue
         own_run = tag and tag not in (ESCAPE_OFF, CLEANUP)  # an ablation trains its own run
-        runs = root / "runs" / task / (f"main-n{frames}-s{seed}" + (f"-{tag}" if own_run else ""))
+        learn = sim.data_task(task)  # rope-far learns from the rope's data sets: it shares their runs
+        runs = root / "runs" / learn / (f"main-n{frames}-s{seed}" + (f"-{tag}" if own_run else ""))
         cl = ClosedLoopConfig(task=task, frames=frames, seed=seed, run=runs, methods=keep,
-                              data=root / "data" / f"{task}-n{frames}-s{seed}", collect_missing=True,
+                              data=root / "data" / f"{learn}-n{frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
                               episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
-                              inverse_model=root / "runs" / task / f"main-n{frames}-s{seed}" / "inverse_model.pt",
+                              inverse_model=root / "runs" / learn / f"main-n{frames}-s{seed}" / "inverse_model.pt",
                               eval_workers=cfg.eval_workers, progress=cfg.progress)
         jobs.append((task, seed, tag, cl))
     if not jobs:

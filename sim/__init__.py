@@ -11,11 +11,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # point-maze steps, farm-bench, 5 runs; a process per core already keeps the cores busy)
 os.environ.setdefault("LP_NUM_THREADS", "0")
 
-from sim.registry import (MANIPULATION, NAVIGATION, TIER_ORDER, TaskTraits, UnknownTaskError, make, register, task_ids,
-                          task_info, traits, unregister)
+from sim.registry import (MANIPULATION, NAVIGATION, TIER_ORDER, TaskTraits, UnknownTaskError, data_task, make, register,
+                          task_ids, task_info, traits, unregister)
 
-__all__ = ["MANIPULATION", "NAVIGATION", "TIER_ORDER", "TaskTraits", "UnknownTaskError", "make", "register", "task_ids",
-           "task_info", "traits", "unregister"]
+__all__ = ["MANIPULATION", "NAVIGATION", "TIER_ORDER", "TaskTraits", "UnknownTaskError", "data_task", "make", "register",
+           "task_ids", "task_info", "traits", "unregister"]
 
 try:  # gymnasium ids plan2vec/<task>-v1 for every task (sim/gym_env.py); sim itself works without gymnasium
     from sim import gym_env as _gym_env  # noqa: E402,F401

@@ -47,8 +47,9 @@ class TaskTraits:
     """the task whose data sets this one learns from ('' = its own id). A task that differs from another
     only in its evaluation episodes (rope-far from rope: the same env, collection policy and seeds) names
     it: a collection's shards do not depend on the task id, but its meta.json ("task", in the data set's
-    resume identity) and default folder `data/<task>-n<frames>-s<seed>` do. Read by nothing yet: the closed
-    loop and the grid still collect and train per task id (docs/ROPE.md, "The far-goal tier")"""
+    resume identity) and default folder `data/<task>-n<frames>-s<seed>` do. Read through `data_task()`: the
+    closed loop's and the grid's default data set, graph run and inverse model are those of the named task,
+    and the closed loop accepts its data sets (docs/ROPE.md, "The far-goal tier")"""
 
 
 NAVIGATION = TaskTraits(family="navigation", collect_policy="sticky-uniform", shard_frames=1000,
@@ -99,6 +100,12 @@ def unregister(task_id: str) -> None:
 def traits(task_id: str) -> TaskTraits:
     """The traits of a registered task (raises UnknownTaskError for an unknown id)."""
     return task_info(task_id).traits
+
+
+def data_task(task_id: str) -> str:
+    """The task whose data sets (and so graph runs and learned models) `task_id` learns from: its
+    `data_task` trait, or the task itself."""
+    return traits(task_id).data_task or task_id
 
 
 def _load_all() -> None:

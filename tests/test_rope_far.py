@@ -125,3 +125,20 @@ def test_collected_shards_do_not_depend_on_the_task_id(tmp_path):
     assert len(a) == len(b) >= 4 and a == b
     metas = {t: json.loads((out[t] / "meta.json").read_text()) for t in out}
     assert (metas["rope"]["task"], metas["rope-far"]["task"]) == ("rope", "rope-far")
+
+
+def test_rope_far_learns_from_the_ropes_data_sets_and_runs(tmp_path):
+    """data_task: the closed loop's and the grid's default data set, graph run and servo are the rope's, and
+    the closed loop accepts a rope data set for rope-far but still refuses another task's, naming both ids."""
+    from collect.core import CollectConfig, collect
+    from eval.closed_loop import ClosedLoopConfig, default_data, default_run
+    from eval.evaluation import evaluate
+
+    assert sim.data_task("rope-far") == "rope" and sim.data_task("rope") == "rope"
+    assert sim.data_task("pointmaze-large") == "pointmaze-large"
+    cfg = ClosedLoopConfig(task="rope-far", seed=2)
+    assert default_data(cfg).name == "rope-n5000-s2" and default_run(cfg).parts[-2:] == ("rope", "main-n5000-s2")
+    data = tmp_path / "open"
+    collect(CollectConfig(task="pointmass-open", n=100, workers=1), out=data, progress=False)
+    with pytest.raises(SystemExit, match="holds 'pointmass-open', not 'rope-far' or 'rope'"):
+        evaluate(ClosedLoopConfig(task="rope-far", progress=False), data, None, None)
