@@ -106,7 +106,9 @@ def dev_closed_loop(run: Path, results: Path, inverse_model: Path | None = None,
         if inverse_model is not None:  # paths absolute: the evaluation runs from the project root
             cmd += ["--inverse-model", str(Path(inverse_model).absolute())]
         print(" ".join(cmd), flush=True)
-        subprocess.run(cmd, check=True, cwd=ROOT)
+        if subprocess.run(cmd, cwd=ROOT).returncode:
+            raise SystemExit(f"error: the dev evaluation of {run} failed (its message is above); the row was not "
+                             "re-recorded")
     out = {}
     for f in sorted((Path(results) / task).glob("*--learned--*.summary.json")):
         try:
@@ -119,6 +121,9 @@ def dev_closed_loop(run: Path, results: Path, inverse_model: Path | None = None,
             continue
         out[s["method"]] = {"success": s["success"], "episodes": s["episodes"], "servo": "learned",
                             "inverse_model_sha": s.get("inverse_model_sha"), "code_version": s.get("code_version")}
+    if not out:
+        print(f"warning: no dev results of {run} under {results}: its row keeps no closed-loop column "
+              "(--dev-eval evaluates them)", file=sys.stderr)
     return out or None
 
 

@@ -296,9 +296,9 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     torch.set_num_threads(cfg.eval_threads)
     single_query_threads()
     ds = open_dataset(data)
-    if ds.task not in (cfg.task, sim.data_task(cfg.task)):
-        want = " or ".join(repr(t) for t in dict.fromkeys((cfg.task, sim.data_task(cfg.task))))
-        raise SystemExit(f"error: {data} holds {ds.task!r}, not {want}")
+    accepted = dict.fromkeys((cfg.task, sim.data_task(cfg.task)))  # its own data sets, or its data task's
+    if ds.task not in accepted:
+        raise SystemExit(f"error: {data} holds {ds.task!r}, not {' or '.join(map(repr, accepted))}")
     all_jobs = jobs(cfg)
     es = episode_set if episode_set is not None else E.load_or_create(cfg.task, kind=cfg.episode_set,
                                                                       progress=cfg.progress)
