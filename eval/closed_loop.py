@@ -144,10 +144,12 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
     if not _complete_data(data):
         if not cfg.prepare:
             raise SystemExit(f"error: {data}: no complete data set (collect one, or drop --no-prepare)")
+        import sim
         from collect.core import CollectConfig, collect
         t = time.time()
-        print(f"[main job] collecting {frames_of(cfg)} frames of {cfg.task} into {data} (seed {data_seed(cfg)})", flush=True)
-        collect(CollectConfig(task=cfg.task, n=frames_of(cfg), out=data, seed=data_seed(cfg), workers=min(2, os.cpu_count() or 1)),
+        learn = sim.data_task(cfg.task)  # rope-far collects the rope's data set: the same meta.json, shared runs
+        print(f"[main job] collecting {frames_of(cfg)} frames of {learn} into {data} (seed {data_seed(cfg)})", flush=True)
+        collect(CollectConfig(task=learn, n=frames_of(cfg), out=data, seed=data_seed(cfg), workers=min(2, os.cpu_count() or 1)),
                 out=data, progress=cfg.progress)
         seconds["collect"] = round(time.time() - t, 1)
     run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None

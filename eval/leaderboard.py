@@ -402,6 +402,7 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
     except MissingExtraError as e:
         raise SystemExit(f"error: {e}")
     import eval.leaderboard as lb  # by reference for the workers (this file may run as __main__)
+    import sim
     from collect.core import CollectConfig, collect
     from eval import episodes as E
 
@@ -415,8 +416,9 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
         for (task, data), cl in {(j[0], str(j[3].data)): j[3] for j in jobs}.items():
             meta = Path(cl.data) / "meta.json"
             if not meta.exists() or not json.loads(meta.read_text()).get("complete"):
-                print(f"[leaderboard] collecting {cl.frames} frames of {task} into {cl.data} on Ray", flush=True)
-                collect(CollectConfig(task=task, n=cl.frames, out=cl.data, seed=data_seed(cl), backend="ray"),
+                print(f"[leaderboard] collecting {cl.frames} frames of {sim.data_task(task)} into {cl.data} on Ray",
+                      flush=True)
+                collect(CollectConfig(task=sim.data_task(task), n=cl.frames, out=cl.data, seed=data_seed(cl), backend="ray"),
                         out=cl.data, progress=cfg.progress)
             E.load_or_create(task, progress=cfg.progress)
         # phases 2 and 3: every job a task; an ablation job starts once the job it waits for is done

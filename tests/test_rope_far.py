@@ -142,3 +142,23 @@ def test_rope_far_learns_from_the_ropes_data_sets_and_runs(tmp_path):
     collect(CollectConfig(task="pointmass-open", n=100, workers=1), out=data, progress=False)
     with pytest.raises(SystemExit, match="holds 'pointmass-open', not 'rope-far' or 'rope'"):
         evaluate(ClosedLoopConfig(task="rope-far", progress=False), data, None, None)
+
+
+def test_rope_far_collects_the_ropes_data_set(tmp_path, monkeypatch):
+    """A rope-far job with no data set collects the rope's (meta.json says 'rope'), so that the rope tier's
+    jobs find it complete and share its runs instead of collecting the same frames again."""
+    import collect.core
+    from eval.closed_loop import ClosedLoopConfig, prepare
+
+    seen = []
+
+    def fake_collect(cc, out=None, progress=True):
+        seen.append(cc.task)
+        raise RuntimeError("stop after the collection's config")
+
+    monkeypatch.setattr(collect.core, "collect", fake_collect)
+    cfg = ClosedLoopConfig(task="rope-far", frames=25, data=tmp_path / "d", collect_missing=True,
+                           methods=("random",), servos=("oracle",), progress=False)
+    with pytest.raises(RuntimeError, match="stop after"):
+        prepare(cfg)
+    assert seen == ["rope"]
