@@ -135,31 +135,51 @@ def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dic
 
 # ---------------------------------------------------------------------------------------------
 # paired comparisons: does plan2vec's planning game beat each other representation on the same episodes?
+def _tier(task: str) -> str:
+    import sim
+    try:
+        return sim.task_info(task).tier
+    except sim.UnknownTaskError:
+        return ""
+
+
 COMPARE = "plan2vec/greedy"
 COMPARE_WITH = ("hilp/greedy", "crl/greedy", "qrl/greedy", "vae/greedy", "local-metric/greedy", "dijkstra")
 
 
+# does planning (on a graph, or with a temporal distance) beat greedy descent of an image similarity? Asked on
+# the rope's tiers, where the far goals were made for it (docs/ROPE.md, "The far-goal tier")
+PLANNERS_VS_DESCENT = tuple((a, b) for a in ("plan2vec/greedy", "dijkstra", "hilp/greedy", "qrl/greedy", "crl/greedy")
+                            for b in ("vae/greedy", "local-metric/greedy"))
+
+
 def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method: str = COMPARE,
-                others: tuple[str, ...] = COMPARE_WITH, servo: str = "learned") -> list[dict]:
-    """Per task: `a_method` − each of `others` in success and SPL (points), paired by seed and episode.
+                others: tuple[str, ...] = COMPARE_WITH, servo: str = "learned",
+                pairs: tuple[tuple[str, str], ...] | None = None, tier: str | None = None) -> list[dict]:
+    """Per task: `a_method` − each of `others` in success and SPL (points), paired by seed and episode;
+    with `pairs`, a − b for each (a, b) of them instead; with `tier`, only that tier's tasks.
 
     Only rows of one protocol, episode set (test), servo and default settings are paired, on the seeds
     both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
     bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
     by_key = load_results(results)
+    want = tuple(pairs) if pairs is not None else tuple((a_method, b) for b in others)
     # a method with several rows (other representation configs) is compared row by row, never pooled
     groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
     for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
         task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames, pairs = key
+        if tier is not None and _tier(task) != tier:
+            continue
         if sv == servo and abl == "default" and ep_set == "test":  # only rows of one servo version pair
             groups[(task, proto, fp, frames, pairs)][method].append((str(cfg_hash), by_seed))
     versions = defaultdict(set)  # (task, frames): the servo versions of its rows
     for task, _, _, frames, k in groups:
         versions[(task, frames)].add(k)
     out = []
-    pairs = [(g, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
-             for ca, A in methods.get(a_method, []) for b in others for cb, B in methods.get(b, [])]
-    for (task, proto, fp, frames, k), ca, A, b, cb, B in pairs:
+    todo = [(g, a, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
+            for a in dict.fromkeys(a for a, _ in want) for ca, A in methods.get(a, [])
+            for b in (b for a2, b in want if a2 == a) for cb, B in methods.get(b, [])]
+    for (task, proto, fp, frames, k), a_method, ca, A, b, cb, B in todo:
         several_a = len(groups[(task, proto, fp, frames, k)][a_method]) > 1
         several_b = len(groups[(task, proto, fp, frames, k)][b]) > 1
         seeds = sorted(set(A) & set(B))

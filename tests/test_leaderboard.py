@@ -407,6 +407,23 @@ def test_paired_comparison_of_plan2vec_with_each_baseline(tmp_path):
     assert comps["dijkstra"]["verdict"] == "tie" and comps["dijkstra"]["success"]["mean"] == 0
 
 
+def test_planners_against_descent_pair_only_the_rope_tiers_rows(tmp_path):
+    """The planners-vs-descent pairs (dijkstra − vae/greedy, …) are made for the rope's tiers only: the same
+    records under a room's task id give no such pair, and under rope-far they give dijkstra's paired lead."""
+    from eval.aggregate import PLANNERS_VS_DESCENT
+    from eval.leaderboard import comparisons
+    rng = np.random.default_rng(1)
+    ok_a, ok_b = [True] * 30 + [False] * 10, [True] * 10 + [False] * 30
+    for task in ("rope-far", "pointmass-open"):
+        for seed in (0, 1, 2):
+            write_jsonl(tmp_path / task / f"a{seed}.jsonl", _records(task, "dijkstra", "learned", seed, ok_a, rng))
+            write_jsonl(tmp_path / task / f"b{seed}.jsonl", _records(task, "vae/greedy", "learned", seed, ok_b, rng))
+    got = comparisons(tmp_path, n_boot=300, pairs=PLANNERS_VS_DESCENT, tier="rope")
+    assert [(c["task"], c["a"], c["b"]) for c in got] == [("rope-far", "dijkstra", "vae/greedy")]
+    assert abs(got[0]["success"]["mean"] - 50.0) < 1e-9 and got[0]["verdict"] == "ahead"
+    assert comparisons(tmp_path, n_boot=300) == []  # no plan2vec/greedy row: nothing against the baselines
+
+
 def test_a_setting_variant_is_an_ablation_row_never_a_second_default():
     """Records whose closed-loop settings differ from the defaults land in an ablation row named by the
     setting, whether the label was written with the record (new) or not (records before the rule)."""
