@@ -198,6 +198,48 @@ def cached_step_change(ds, models) -> float:
         return v
 
 
+def _goal_image_cache(models, es) -> Path | None:
+    if models is None or getattr(models, "run_dir", None) is None:
+        return None
+    return Path(models.run_dir) / "eval_cache" / f"goal_images-{es.task}-{es_kind(es)}-{es.fingerprint()}.npz"
+
+
+def cached_goal_images(models, es) -> dict[int, np.ndarray]:
+    """The goal images of episode set `es` kept in the run's eval_cache/ (episode id → image), only those whose
+    sha256 is the episode's `goal_image_sha256`; {} without a run or a readable cache. The rope draws a goal by
+    rebuilding the world and replaying its 10–20 moves (about 5 s a far goal): kept, each evaluation process
+    and pass of a run reads them instead of drawing them again."""
+    from eval.episodes import image_sha256
+    p = _goal_image_cache(models, es)
+    if p is None or not p.exists():
+        return {}
+    want = {ep.id: ep.goal_image_sha256 for ep in es.episodes}
+    try:
+        with np.load(p) as z:
+            got = {int(k[3:]): z[k] for k in z.files if k.startswith("ep_")}
+    except (OSError, ValueError, KeyError):
+        print(f"[closed loop] {p}: not a readable goal-image cache; drawing the goals again", flush=True)
+        return {}
+    return {i: img for i, img in got.items() if i in want and image_sha256(img) == want[i]}
+
+
+def keep_goal_images(models, es, images: dict[int, np.ndarray], had: int) -> None:
+    """Write `images` into the run's goal-image cache when they are more than the `had` it held (atomically:
+    evaluation processes of one run may write at once, each a complete file)."""
+    import io
+
+    from eval.common import atomic_write_bytes
+    from eval.episodes import image_sha256
+    p = _goal_image_cache(models, es)
+    want = {ep.id: ep.goal_image_sha256 for ep in es.episodes}
+    keep = {i: img for i, img in images.items() if want.get(i) == image_sha256(img)}
+    if p is None or len(keep) <= had:
+        return
+    buf = io.BytesIO()
+    np.savez(buf, **{f"ep_{i}": keep[i] for i in sorted(keep)})
+    atomic_write_bytes(p, buf.getvalue())
+
+
 _BATCH_CHECKS: dict = {}
 
 
@@ -213,11 +255,12 @@ def _checked(key, obj, check) -> bool:
 
 # ---------------------------------------------------------------------------------------------
 # every job of a config
-EVAL_COST_VERSION = 3  # bumped by a change that makes an evaluation cheaper or costlier without changing its
+EVAL_COST_VERSION = 4  # bumped by a change that makes an evaluation cheaper or costlier without changing its
 # records, so that bench/grid_time.py projects evaluations from the current cost (recorded in run_timings.json):
 # 2 = escape-off episodes copied from their escape-on twin where the escape never fired, goal images drawn
 # once per evaluation instead of once per job; 3 = episodes in lockstep (--eval-batch), the ground-truth graph
-# and the image step change kept in the run's eval_cache/ (built once per run, not once per process)
+# and the image step change kept in the run's eval_cache/ (built once per run, not once per process); 4 = the goal
+# images kept in the run's eval_cache/ too (the rope redraws a goal by replaying its moves: once per run, not per pass)
 PARALLEL_MIN_EPISODES = 400  # auto --eval-workers: below this many episodes in all, one process (each process
 # loads the run itself, ~8 s of CPU measured, against ~0.25 s an episode)
 PARALLEL_MAX_FRAMES = 200_000  # auto --eval-workers: above this many frames, one process (each holds its own models)
@@ -330,7 +373,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     data_fp = _data_fingerprint(ds)
     train_code = (getattr(models, "config", None) or {}).get("code_version") if models is not None else None
     summaries, step_change = [], None
-    goal_images: dict[int, np.ndarray] = {}  # of `es`, drawn once for all its jobs
+    goal_images = cached_goal_images(models, es)  # of `es`, drawn once for all its jobs (and kept in the run)
+    had_goal_images = len(goal_images)
     out_dir = Path(cfg.results) / cfg.task
     job_cfg = cfg
     order = list(range(len(all_jobs)))
@@ -396,6 +440,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
                                      bar_position=_bar_position, derive=derive, goal_images=goal_images,
                                      envs=envs)
         summaries.append({**summary, "records": recs})
+        keep_goal_images(models, es, goal_images, had_goal_images)
+        had_goal_images = max(had_goal_images, len(goal_images))
     for e in envs:
         e.close()
     return summaries
