@@ -22,7 +22,10 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Literal
 
-from collect.dataset import FORMAT_VERSION, atomic_write_text, clean_temporaries, read_meta, shard_info, shard_name
+import numpy as np
+
+from collect.dataset import (FORMAT_VERSION, DatasetError, atomic_write_text, clean_temporaries, read_meta, shard_info,
+                             shard_name)
 from collect.errors import CollectError
 from collect.policies import settings_for
 # re-exported: the shard worker used to live here (tests/test_rope.py patches core._ENV_CACHE, reads episode_seeds)
@@ -60,6 +63,11 @@ class CollectConfig:
     address: str | None = None
     """--backend ray: address of a running cluster (e.g. 10.0.0.1:6379); default: join the local one
     (RAY_ADDRESS or the latest `ray start` on this machine) or start one"""
+    grow_from: Path | None = None
+    """a complete smaller data set of the same task, seed, image size, episode length, shard size and
+    collector version: its shards are linked in (copied across file systems) instead of collected again.
+    Episode i depends only on (seed, i), so shard k holds the same episodes and bytes in both; each is
+    checked (its crc32s and its episode table) before it is used"""
 
 
 def _versions() -> dict:
@@ -145,6 +153,56 @@ def prepare(cfg: CollectConfig, out: Path) -> dict:
     return meta
 
 
+GROW_IDENTITY = tuple(k for k in _IDENTITY if k != "n_episodes")  # what a smaller data set must share to lend shards
+
+
+def grow_mismatch(src: Path, meta: dict) -> str | None:
+    """Why the data set at `src` cannot lend its shards to the collection described by `meta` (None if it can)."""
+    try:
+        old = read_meta(src)
+    except (OSError, ValueError, DatasetError) as e:
+        return f"{src}: no readable data set ({e})"
+    if not old.get("complete"):
+        return f"{src}: its collection is not complete"
+    diff = [f"{k}: {old.get(k)!r} there, {meta[k]!r} here" for k in GROW_IDENTITY if old.get(k) != meta[k]]
+    return f"{src} is another collection ({'; '.join(diff)})" if diff else None
+
+
+def _grow_from(src: Path, out: Path, meta: dict, shards: list[list[int]], todo: list[int],
+               invalid: int) -> tuple[list[int], int]:
+    """Link the shards of `src` that this collection still needs; returns (shards still to collect, invalid)."""
+    why = grow_mismatch(src, meta)
+    if why:
+        raise CollectError(f"--grow-from: {why}")
+    from collect.dataset import verify_shard
+    left, lent = [], 0
+    for i in todo:
+        have = src / "shards" / shard_name(i)
+        info = shard_info(have)
+        if info is None:
+            left.append(i)
+            continue
+        verify_shard(have)
+        table = np.load(have / "episodes.npy")
+        if [int(e) for e in table[:, 0]] != shards[i]:  # the smaller set's last shard may hold fewer episodes
+            left.append(i)
+            continue
+        tmp = out / "shards" / f".{shard_name(i)}.tmp-{os.getpid()}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        for f in have.iterdir():
+            try:
+                os.link(f, tmp / f.name)
+            except OSError:  # another file system
+                shutil.copy2(f, tmp / f.name)
+        os.rename(tmp, out / "shards" / shard_name(i))
+        invalid += info.get("invalid_episodes", 0)
+        lent += 1
+    print(f"[collect] {lent} of {len(todo)} shards linked from {src}; {len(left)} to collect", flush=True)
+    return left, invalid
+
+
 def _workers(cfg: CollectConfig) -> int:
     """--workers, or the cores this process may use."""
     if cfg.workers is not None:
@@ -174,6 +232,8 @@ def collect(cfg: CollectConfig, out: Path | None = None, progress: bool = True) 
             todo.append(i)
         else:
             invalid += info.get("invalid_episodes", 0)
+    if cfg.grow_from is not None and todo:
+        todo, invalid = _grow_from(Path(cfg.grow_from), out, meta, shards, todo, invalid)
     t0 = time.time()
     done_frames = (len(shards) - len(todo)) * meta["episodes_per_shard"] * meta["episode_length"]
     bar = tqdm(total=meta["n_frames"], initial=min(done_frames, meta["n_frames"]), unit="frame",

@@ -35,7 +35,7 @@ if __package__ in (None, ""):  # run as a script: import the repo's packages, no
 import json
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace as dc_replace
 
 import numpy as np
 
@@ -136,6 +136,23 @@ def train_config(cfg: ClosedLoopConfig, data: Path, run: Path):
     return tc
 
 
+def smaller_data_set(data: Path, frames: int) -> Path | None:
+    """The largest complete data set beside `data` named like it (`<task>-n<m>-s<seed>`) with m < frames: a
+    larger collection of the same seed starts from its shards (collect's --grow-from), or None."""
+    import re
+    m = re.fullmatch(r"(.+)-n(\d+)-s(\d+)", Path(data).name)
+    if m is None or not Path(data).parent.is_dir():
+        return None
+    best = None
+    for p in Path(data).parent.glob(f"{m.group(1)}-n*-s{m.group(3)}"):
+        k = re.fullmatch(rf"{re.escape(m.group(1))}-n(\d+)-s{m.group(3)}", p.name)
+        if k is None or int(k.group(1)) >= frames or not _complete_data(p):
+            continue
+        if best is None or int(k.group(1)) > best[0]:
+            best = (int(k.group(1)), p)
+    return best[1] if best else None
+
+
 def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict]:
     """Make whatever is missing; returns (data, run or None, inverse model or None, seconds per stage)."""
     check_inputs(cfg)
@@ -146,11 +163,19 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
             raise SystemExit(f"error: {data}: no complete data set (collect one, or drop --no-prepare)")
         import sim
         from collect.core import CollectConfig, collect
+        from collect.errors import CollectError
         t = time.time()
         learn = sim.data_task(cfg.task)  # rope-far collects the rope's data set: the same meta.json, shared runs
         print(f"[main job] collecting {frames_of(cfg)} frames of {learn} into {data} (seed {data_seed(cfg)})", flush=True)
-        collect(CollectConfig(task=learn, n=frames_of(cfg), out=data, seed=data_seed(cfg), workers=min(2, os.cpu_count() or 1)),
-                out=data, progress=cfg.progress)
+        cc = CollectConfig(task=learn, n=frames_of(cfg), out=data, seed=data_seed(cfg),
+                           workers=min(2, os.cpu_count() or 1), grow_from=smaller_data_set(data, frames_of(cfg)))
+        try:
+            collect(cc, out=data, progress=cfg.progress)
+        except CollectError as e:
+            if cc.grow_from is None or not str(e).startswith("--grow-from"):
+                raise
+            print(f"[main job] {e}: collecting every shard", flush=True)
+            collect(dc_replace(cc, grow_from=None), out=data, progress=cfg.progress)
         seconds["collect"] = round(time.time() - t, 1)
     run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None
     if needs_run(cfg) and not (run / "node_latents.npy").exists():

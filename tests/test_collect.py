@@ -186,3 +186,27 @@ def test_atomic_write_leaves_old_file_and_no_temporary_on_error(tmp_path):
             raise RuntimeError("killed mid-write")
     assert json.loads(p.read_text()) == {"x": 1}
     assert sorted(q.name for q in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_a_larger_collection_grows_from_a_smaller_ones_shards(tmp_path):
+    """--grow-from links the shards a smaller data set of the same seed already has: the larger set is the
+    same bytes as one collected from nothing; another seed's set is refused, naming the difference; the
+    closed loop finds the largest smaller set beside its data folder."""
+    from collect.core import CollectConfig, collect
+    from collect.errors import CollectError
+    from eval.closed_loop import smaller_data_set
+
+    kw = dict(task="pointmass-open", episode_length=10, shard_frames=20, workers=1)
+    small = collect(CollectConfig(n=60, seed=4, **kw), out=tmp_path / "pointmass-open-n60-s4", progress=False)
+    grown = collect(CollectConfig(n=100, seed=4, grow_from=small, **kw), out=tmp_path / "pointmass-open-n100-s4",
+                    progress=False)
+    fresh = collect(CollectConfig(n=100, seed=4, **kw), out=tmp_path / "fresh", progress=False)
+    files = lambda d: sorted((p.relative_to(d), p.read_bytes()) for p in (d / "shards").rglob("*") if p.is_file())
+    assert len(files(grown)) == len(files(fresh)) == 5 * 5 and files(grown) == files(fresh)
+    shard0 = "shards/shard_00000/images.npy"
+    assert (grown / shard0).stat().st_ino == (small / shard0).stat().st_ino  # linked, not collected again
+    with pytest.raises(CollectError, match=r"--grow-from: .* is another collection \(seed: 4 there, 5 here\)"):
+        collect(CollectConfig(n=100, seed=5, grow_from=small, **kw), out=tmp_path / "other", progress=False)
+    assert smaller_data_set(tmp_path / "pointmass-open-n200-s4", 200) == grown
+    assert smaller_data_set(tmp_path / "pointmass-open-n80-s4", 80) == small
+    assert smaller_data_set(tmp_path / "pointmass-open-n50-s4", 50) is None
