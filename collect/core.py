@@ -26,7 +26,7 @@ import numpy as np
 
 from collect.dataset import (FORMAT_VERSION, DatasetError, atomic_write_text, clean_temporaries, read_meta, shard_info,
                              shard_name)
-from collect.errors import CollectError
+from collect.errors import CollectError, GrowFromError
 from collect.policies import settings_for
 # re-exported: the shard worker used to live here (tests/test_rope.py patches core._ENV_CACHE, reads episode_seeds)
 from collect.shard_worker import _ENV_CACHE, collect_shard, episode_seeds  # noqa: F401
@@ -173,7 +173,7 @@ def _grow_from(src: Path, out: Path, meta: dict, shards: list[list[int]], todo: 
     """Link the shards of `src` that this collection still needs; returns (shards still to collect, invalid)."""
     why = grow_mismatch(src, meta)
     if why:
-        raise CollectError(f"--grow-from: {why}")
+        raise GrowFromError(f"--grow-from: {why}")
     from collect.dataset import verify_shard
     left, lent = [], 0
     for i in todo:

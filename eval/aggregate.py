@@ -14,7 +14,7 @@ import numpy as np
 
 from eval.common import read_jsonl
 from eval.scoring import bootstrap_ci, episode_metric
-from eval.tables import method_sort_key
+from eval.tables import method_sort_key, tier_of
 
 ROW_METRICS = ("success", "spl", "steps_success", "final_distance", "improvement", "plan_ms", "plan_ms_episode",
                "localise_ms")
@@ -125,8 +125,9 @@ def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000
     return row
 
 
-def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
-    rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in load_results(results).items()]
+def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0, by_key: dict | None = None) -> list[dict]:
+    """One row per key of load_results(results) (or of `by_key`, the records already loaded)."""
+    rows = [aggregate_row(k, v, n_boot, boot_seed) for k, v in (by_key or load_results(results)).items()]
     rows.sort(key=lambda r: (r["task"], r["episode_set"] != "test", r["ablation"] != "default", r["ablation"],
                              r["servo"], method_sort_key(r["method"]), min(r["data_frames"] or [0]),
                              r["protocol_hash"] or ""))
@@ -135,14 +136,6 @@ def aggregate(results: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dic
 
 # ---------------------------------------------------------------------------------------------
 # paired comparisons: does plan2vec's planning game beat each other representation on the same episodes?
-def _tier(task: str) -> str:
-    import sim
-    try:
-        return sim.task_info(task).tier
-    except sim.UnknownTaskError:
-        return ""
-
-
 COMPARE = "plan2vec/greedy"
 COMPARE_WITH = ("hilp/greedy", "crl/greedy", "qrl/greedy", "vae/greedy", "local-metric/greedy", "dijkstra")
 
@@ -155,20 +148,22 @@ PLANNERS_VS_DESCENT = tuple((a, b) for a in ("plan2vec/greedy", "dijkstra", "hil
 
 def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method: str = COMPARE,
                 others: tuple[str, ...] = COMPARE_WITH, servo: str = "learned",
-                pairs: tuple[tuple[str, str], ...] | None = None, tier: str | None = None) -> list[dict]:
+                pairs: tuple[tuple[str, str], ...] | None = None, tier: str | None = None,
+                by_key: dict | None = None) -> list[dict]:
     """Per task: `a_method` − each of `others` in success and SPL (points), paired by seed and episode;
-    with `pairs`, a − b for each (a, b) of them instead; with `tier`, only that tier's tasks.
+    with `pairs`, a − b for each (a, b) of them instead; with `tier`, only that tier's tasks; `by_key`: the
+    records already loaded (load_results(results)).
 
     Only rows of one protocol, episode set (test), servo and default settings are paired, on the seeds
     both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
     bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
-    by_key = load_results(results)
+    by_key = by_key or load_results(results)
     want = tuple(pairs) if pairs is not None else tuple((a_method, b) for b in others)
     # a method with several rows (other representation configs) is compared row by row, never pooled
     groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
     for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
         task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames, pairs = key
-        if tier is not None and _tier(task) != tier:
+        if tier is not None and tier_of(task) != tier:
             continue
         if sv == servo and abl == "default" and ep_set == "test":  # only rows of one servo version pair
             groups[(task, proto, fp, frames, pairs)][method].append((str(cfg_hash), by_seed))

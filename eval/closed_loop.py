@@ -163,7 +163,7 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
             raise SystemExit(f"error: {data}: no complete data set (collect one, or drop --no-prepare)")
         import sim
         from collect.core import CollectConfig, collect
-        from collect.errors import CollectError
+        from collect.errors import GrowFromError
         t = time.time()
         learn = sim.data_task(cfg.task)  # rope-far collects the rope's data set: the same meta.json, shared runs
         print(f"[main job] collecting {frames_of(cfg)} frames of {learn} into {data} (seed {data_seed(cfg)})", flush=True)
@@ -171,9 +171,7 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
                            workers=min(2, os.cpu_count() or 1), grow_from=smaller_data_set(data, frames_of(cfg)))
         try:
             collect(cc, out=data, progress=cfg.progress)
-        except CollectError as e:
-            if cc.grow_from is None or not str(e).startswith("--grow-from"):
-                raise
+        except GrowFromError as e:  # a folder named like a smaller set that is another collection
             print(f"[main job] {e}: collecting every shard", flush=True)
             collect(dc_replace(cc, grow_from=None), out=data, progress=cfg.progress)
         seconds["collect"] = round(time.time() - t, 1)

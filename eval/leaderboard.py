@@ -330,7 +330,8 @@ def _display_path(p: Path) -> str:
 
 def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> list[dict]:
     """Aggregate `results` and write the markdown, CSV, JSON and plots into `out`."""
-    rows = aggregate(results, n_boot, boot_seed)
+    by_key = load_results(results)  # read once: the rows and both sets of comparisons pair the same records
+    rows = aggregate(results, n_boot, boot_seed, by_key=by_key)
     if not rows:
         raise NoRecords(f"error: no result records under {results}; nothing was written (the tables in {out} are "
                         "left as they are)")
@@ -339,8 +340,8 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
     out = Path(out)
     atomic_write_text(out / "leaderboard.md", markdown(rows, meta))
     atomic_write_text(out / "leaderboard.csv", to_csv(rows))
-    comps = comparisons(results, n_boot, boot_seed)
-    descent = comparisons(results, n_boot, boot_seed, pairs=PLANNERS_VS_DESCENT, tier="rope")
+    comps = comparisons(results, n_boot, boot_seed, by_key=by_key)
+    descent = comparisons(results, n_boot, boot_seed, pairs=PLANNERS_VS_DESCENT, tier="rope", by_key=by_key)
     js = {"meta": meta, "rows": rows, "comparisons": comps}
     if descent:
         js["planners_vs_descent"] = descent

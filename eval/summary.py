@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.tables import YARDSTICKS, fmt_ci, method_sort_key, servo_cell, task_sort_key
+from eval.tables import YARDSTICKS, fmt_ci, method_sort_key, servo_cell, task_sort_key, tier_of
 
 START = "<!-- leaderboard-summary:start -->"
 END = "<!-- leaderboard-summary:end -->"
@@ -71,14 +71,6 @@ def frames_label(n: int | None) -> str:
     return str(n)
 
 
-def _tier_of(task: str) -> str:
-    import sim
-    try:
-        return sim.task_info(task).tier
-    except sim.UnknownTaskError:
-        return ""
-
-
 def _default_learned(rows: list[dict]) -> list[dict]:
     return [r for r in rows if r.get("episode_set", "test") == "test" and r.get("ablation", "default") == "default"
             and r["servo"] == "learned"]
@@ -93,7 +85,7 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
     keys = sorted(cols_of, key=lambda k: (task_sort_key(k[0]), k[1] or 0))
     out: list[Tier] = []
     for key in keys:
-        tier = _tier_of(key[0])
+        tier = tier_of(key[0])
         if not out or out[-1].tier != tier:
             out.append(Tier(tier, []))
         seeds = [tuple(r["seeds"]) for r in cols_of[key]]

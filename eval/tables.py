@@ -96,3 +96,12 @@ def row_label(r: dict, rs: list[dict]) -> str:
 
 def labels(rs: list[dict]) -> dict[int, str]:
     return {i: row_label(r, rs) for i, r in enumerate(rs)}
+
+
+def tier_of(task: str) -> str:
+    """The tier a task belongs to (sim.task_info(task).tier), '' for an id the registry does not know."""
+    import sim
+    try:
+        return sim.task_info(task).tier
+    except sim.UnknownTaskError:
+        return ""
