@@ -89,6 +89,41 @@ def closed_loop(results: Path, frames: int, seed: int) -> dict:
     return got
 
 
+def servo_variant(label: str, results: Path, frames: int) -> dict:
+    """The oracle planner + learned servo on the far dev episodes in one results root (any settings): its
+    success, how near its failures came (min distance to the goal over the episode), the episodes in which a
+    frame repeated (a missed pick), the servo's settings and its inverse model's validation errors."""
+    files = sorted((Path(results) / "rope-far").glob("oracle--learned--*.jsonl"))
+    recs = []
+    for p in files:
+        try:
+            recs += [r for r in (json.loads(l) for l in p.read_text().splitlines() if l.strip())
+                     if r.get("episode_set") == "dev" and r.get("data_frames") == frames]
+        except (OSError, ValueError) as e:
+            raise RopeFarDataError(f"error: {p}: not a readable result file ({e})")
+    if not recs:
+        raise RopeFarDataError(f"error: {results}: no rope-far dev result of oracle with the learned servo at {frames} frames")
+    keys = {r["result_key"] for r in recs}
+    if len(keys) > 1:
+        raise RopeFarDataError(f"error: {results}: {len(keys)} oracle/learned dev results; give a folder with one")
+    r0 = recs[0]
+    inv = {}
+    rep = Path(str(r0.get("inverse_model") or "")).with_suffix(".json")
+    if rep.is_file():
+        d = json.loads(rep.read_text())
+        inv = {"steps": d.get("steps"), "pick_error_m": d.get("val_pick_error_median_m"),
+               "place_error_m": d.get("val_place_error_median_m")}
+    fail = [r["min_distance"] for r in recs if not r["success"]]
+    return {"label": label, "frames": r0.get("data_frames"), "seed": r0.get("seed"), "episodes": len(recs),
+            "success": round(float(np.mean([r["success"] for r in recs])), 4),
+            "failures_min_distance_m": ([round(float(v), 4) for v in (min(fail), np.median(fail), max(fail))]
+                                        if fail else None),
+            "episodes_with_a_repeated_frame": (sum(1 for r in recs if r.get("repeated_frames"))
+                                               if "repeated_frames" in r0 else None),
+            "servo_retries": int((r0.get("agent") or {}).get("servo_retries", 0)),
+            "inverse_model_sha": r0.get("inverse_model_sha"), "inverse_model": inv, "code": r0.get("code_version")}
+
+
 def read_kept() -> dict:
     if not JSON.exists():
         return {"rows": []}
@@ -131,6 +166,30 @@ def table(kept: dict) -> str:
                     f"{s('dijkstra/learned')} |")
     pick = chosen(rows)
     head += ["", f"Chosen by the rule: **{pick} frames**." if pick else "No measured size meets the rule yet.", ""]
+    sv = kept.get("servo_variants") or []
+    if sv:
+        cm = lambda v: "–" if v is None else f"{100 * v:.1f} cm"
+        head += ["## The learned servo near the goal (oracle planner, far dev episodes)", "",
+                 "The oracle planner's failures with the learned servo end near the goal, not lost on the way: "
+                 "the servo's last few centimetres. Each row is one evaluation of the oracle planner with a "
+                 "learned servo variant on the same data set and dev episodes (`--dev-results` is not read here: "
+                 "`--servo-variant LABEL RESULTS`). Failures' closest approach: the smallest distance to the "
+                 "goal an episode reached (min / median / max over the failed episodes); the success radius "
+                 "is 0.025 m. Repeated frame: an episode in which an action left the image bit for bit as it "
+                 "was (a pick that missed the rope). Pick / place error: the inverse model's validation "
+                 "medians (`RUN/inverse_model.json`).", "",
+                 "| servo variant | data (frames, seed) | success (dev) | failures' closest approach (m) | "
+                 "episodes with a repeated frame | retries | inverse model steps | pick / place error |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for v in sv:
+            f = v.get("failures_min_distance_m")
+            inv = v.get("inverse_model") or {}
+            rep = v.get("episodes_with_a_repeated_frame")
+            head.append(f"| {v['label']} | {v['frames']}, {v['seed']} | {pct(v['success'])} ({v['episodes']}) | "
+                        f"{'–' if not f else ' / '.join(f'{x:.3f}' for x in f)} | {'–' if rep is None else rep} | "
+                        f"{v['servo_retries']} | {inv.get('steps', '–')} | "
+                        f"{cm(inv.get('pick_error_m'))} / {cm(inv.get('place_error_m'))} |")
+        head.append("")
     return "\n".join(head)
 
 
@@ -138,12 +197,22 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, nargs="*", default=[], help="rope data sets to measure")
     ap.add_argument("--dev-results", type=Path, default=None, help="results root of the dev closed-loop runs")
+    ap.add_argument("--servo-variant", nargs=2, action="append", default=[], metavar=("LABEL", "RESULTS"),
+                    help="a results root with one oracle/learned rope-far dev result: a row of the servo table "
+                         "(replaces the row of the same label)")
+    ap.add_argument("--variant-frames", type=int, default=5000, help="--servo-variant: the data-set size to read")
     ap.add_argument("--table-only", action="store_true", help="rebuild the table from rope_far_data.json")
     a = ap.parse_args(argv)
     kept = read_kept()
-    if not a.table_only:
+    if a.servo_variant and not a.table_only:
+        got = [servo_variant(label, Path(d), a.variant_frames) for label, d in a.servo_variant]
+        labels = {g["label"] for g in got}
+        kept["servo_variants"] = [v for v in kept.get("servo_variants", []) if v["label"] not in labels] + got
+        for g in got:
+            print(f"[rope_far_data] servo variant {g['label']}: {json.dumps(g)}", flush=True)
+    if not a.table_only and (a.data or not a.servo_variant):
         if not a.data:
-            raise RopeFarDataError("error: give --data DIR [DIR ...] (rope data sets), or --table-only")
+            raise RopeFarDataError("error: give --data DIR [DIR ...] (rope data sets), --servo-variant, or --table-only")
         for d in a.data:
             row = coverage(d)
             row["data"] = d.name
@@ -152,6 +221,7 @@ def main(argv=None) -> None:
             kept["rows"] = [r for r in kept["rows"] if (r["frames"], r["seed"]) != (row["frames"], row["seed"])] + [row]
             print(f"[rope_far_data] {d}: {json.dumps(row)}", flush=True)
         kept["rows"].sort(key=lambda r: (r["frames"], r["seed"]))
+    if not a.table_only:
         atomic_write_text(JSON, json.dumps(kept, indent=1) + "\n")
     atomic_write_text(TABLE, table(kept))
     print(TABLE.read_text())

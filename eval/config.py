@@ -113,6 +113,15 @@ class ClosedLoopConfig:
     """dijkstra edge cost: the local metric f of the edge (the graph's edge values), or 1 per hop"""
     localise_k: int = 16
     """localisation: faiss candidates re-scored by the local metric"""
+    servo_retries: int = 0
+    """learned pick-and-place servo (the rope's heatmap model): a frame that repeats bit for bit after an
+    action means the pick missed the rope (nothing moved); with retries the next decision picks at the pick
+    map's next candidate (its most likely cell more than a cell, 1.6 cm, from every pick tried since the
+    frame last changed: `eval.pick_place_model.pick_candidate`), the 1st, 2nd, ... up to this many, then
+    the plain decode again; without them the same inputs give the same missed pick until the budget ends.
+    Off by default: on the far rope tier's dev episodes it changed no outcome (docs/ROPE.md). In the
+    protocol (and a row's label) only when on, and only on tasks whose servo has candidates
+    (`sim.traits(task).inverse_model == 'heatmap'`)"""
     overwrite: bool = False
     """re-evaluate even when a complete result file exists (otherwise it is reused)"""
     device: str = "auto"

@@ -101,7 +101,16 @@ def agent_settings(cfg: ClosedLoopConfig) -> dict:
     out = {k: getattr(cfg, k) for k in AGENT_FIELDS + (CLEANUP_FIELDS if cfg.cleanup else ())}
     if cfg.lrta:
         out["lrta"] = True
+    if cfg.servo_retries and servo_has_candidates(cfg.task):
+        out["servo_retries"] = cfg.servo_retries
     return out
+
+
+def servo_has_candidates(task: str) -> bool:
+    """The task's learned servo can retry a missed pick with another candidate (`servo_retries`): the
+    pick-and-place heatmap model (the rope's tiers)."""
+    import sim
+    return sim.traits(task).inverse_model == "heatmap"
 PLANNER_FIELDS = {"interp": ("interp_step",), "dijkstra": ("dijkstra_weight",)}
 
 

@@ -64,6 +64,26 @@ class _UNet(nn.Module):
         return self.out(u)
 
 
+CANDIDATE_GAP = 1.0
+"""cells (1.6 cm at 32 px over the 0.5 m view; the grasp radius is 2 cm) by which a candidate pick's cell
+centre must clear every pick tried before it"""
+
+
+def pick_candidate(p: np.ndarray, first: np.ndarray, k: int, res: int) -> np.ndarray:
+    """The k-th candidate pick (k >= 1) of a pick map: its cells in order of probability, each taken when its
+    centre is more than CANDIDATE_GAP cells from the plain decode `first` and from every candidate taken
+    before it. p: (res·res,) probabilities; first: (row, col). Returns (row, col); the last candidate
+    found when the map has fewer than k."""
+    tried = [np.asarray(first, np.float64)]
+    for idx in np.argsort(-p, kind="stable"):
+        c = np.array([idx // res + 0.5, idx % res + 0.5])
+        if min(float(np.hypot(*(c - t))) for t in tried) > CANDIDATE_GAP:
+            tried.append(c)
+            if len(tried) == k + 1:
+                break
+    return tried[-1]
+
+
 def d4_transform(a: torch.Tensor, b: torch.Tensor, rc: np.ndarray, k: int, flip: bool, res: int):
     """One of the 8 symmetries of the square on images (B, C, R, R) and points rc (B, P, 2) =
     continuous (row, col) at resolution `res`: a left-right flip (c → res − c) if `flip`, then k
@@ -154,11 +174,22 @@ class PickPlaceModel(nn.Module):
         w = w / w.sum((-1, -2), keepdim=True)
         return torch.stack([(w * self.grid_r).sum((-1, -2)), (w * self.grid_c).sum((-1, -2))], -1).cpu().numpy()
 
+    has_candidates = True
+    """`predict(..., attempts=)` gives other picks on request (the closed loop's retry after a missed pick)"""
+
     @torch.no_grad()
-    def predict(self, current, target) -> np.ndarray:
-        """current, target: (B, H, W, 3) uint8 → (B, 4) float64 actions within the action bounds."""
+    def predict(self, current, target, attempts=None) -> np.ndarray:
+        """current, target: (B, H, W, 3) uint8 → (B, 4) float64 actions within the action bounds.
+        attempts: per row, 0 for the plain decode, k > 0 for the pick map's k-th candidate
+        (`pick_candidate`: after a missed pick); the place is the plain decode's either way."""
         self.eval()
-        rc = self.decode(self.logits(self._prep(current), self._prep(target)))
+        lg = self.logits(self._prep(current), self._prep(target))
+        rc = self.decode(lg)
+        if attempts is not None and np.any(np.asarray(attempts) > 0):
+            p = torch.softmax(lg[:, 0].flatten(1), -1).cpu().numpy()
+            for i, k in enumerate(attempts):
+                if k > 0:
+                    rc[i, 0] = pick_candidate(p[i], rc[i, 0], int(k), self.res)
         act = self.to_table(rc.astype(np.float64)).reshape(len(rc), 4)
         return np.clip(act, self.action_low, self.action_high)
 

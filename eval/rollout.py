@@ -107,6 +107,7 @@ class _Episode:
         t2 = _t.perf_counter()
         self.extra_loc, self.extra_plan = t1 - t0, t2 - t1
         self.n_goal_wp, self.prev_wp, self.changes = 0, None, 0
+        self.repeats, self.repeated = 0, 0  # frames in a row that repeated the one before; all such frames
         self.done = False
         self.wp = None
         if escape is not None:
@@ -146,7 +147,11 @@ class _Episode:
             self.recorder.add(self.obs, self.info["state"], wp.image, wp.state,
                               text=f"t={tr.steps} d={self.info['distance']:.3f}" + (" GOAL" if wp.is_goal else "")
                               + (f" banned {len(self.planner.banned)}" if self.planner.banned else ""))
+        before = self.obs
         self.obs, _, terminated, _, self.info = self.env.step(action)
+        same = np.array_equal(self.obs, before)  # bit for bit: the action moved nothing (a missed pick)
+        self.repeats = self.repeats + 1 if same else 0
+        self.repeated += int(same)
         tr.step(self.info)
         self.done = bool(terminated or tr.done)
 
@@ -157,7 +162,7 @@ class _Episode:
                               text=f"t={tr.steps} {'success' if tr.success else 'failure'}")
         rec = tr.record()
         rec.update({"goal_node": int(self.goal_node), "goal_waypoints": self.n_goal_wp,
-                    "waypoint_changes": self.changes,
+                    "waypoint_changes": self.changes, "repeated_frames": self.repeated,
                     "stuck_detections": escape.detections if escape is not None else 0,
                     "stuck_edges": len(escape.failed_edges) if escape is not None else 0,
                     "searches": int(getattr(self.planner, "searches", 0))})
@@ -206,7 +211,7 @@ def rollout_lockstep(slots, ds, queue, localiser, servo, models=None, representa
         plan = [e.plan(c) for e, c in zip(eps, nodes)]
         a2 = _t.perf_counter()
         actions = _act_many(servo, [e.env for e in eps], [e.obs for e in eps], [e.info for e in eps],
-                            [e.wp for e in eps])
+                            [e.wp for e in eps], [retry_attempt(e.repeats, getattr(servo, "retries", 0)) for e in eps])
         srv = (_t.perf_counter() - a2) / len(eps)
         for s, e, p, a in zip(order, eps, plan, actions):
             e.advance(a, loc, p, srv)
@@ -225,9 +230,18 @@ def _locate_many(localiser, obs, infos) -> list[int]:
     return many(obs, infos) if many is not None else [localiser.locate(o, i) for o, i in zip(obs, infos)]
 
 
-def _act_many(servo, envs, obs, infos, wps) -> list:
+def retry_attempt(repeats: int, retries: int) -> int:
+    """The servo's candidate after `repeats` frames in a row that repeated the one before (missed picks):
+    1, 2, ..., retries, then the plain action (0) again, and around; 0 without retries."""
+    return repeats % (retries + 1) if retries > 0 else 0
+
+
+def _act_many(servo, envs, obs, infos, wps, attempts) -> list:
     many = getattr(servo, "act_many", None)
-    return many(envs, obs, infos, wps) if many is not None else [servo.act(*a) for a in zip(envs, obs, infos, wps)]
+    if not any(attempts):  # a servo from outside need not know about retries
+        return many(envs, obs, infos, wps) if many is not None else [servo.act(*a) for a in zip(envs, obs, infos, wps)]
+    return many(envs, obs, infos, wps, attempts) if many is not None else [
+        servo.act(*a, k) for *a, k in zip(envs, obs, infos, wps, attempts)]
 
 
 def rollout_episode(env, ds, ep, planner, localiser, servo, models=None, representation=None, recorder=None,

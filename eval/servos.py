@@ -28,20 +28,24 @@ class Waypoint:
 
 class OracleServo:
     name = "oracle"
+    retries = 0  # its picks are keypoints: it never misses the rope
 
-    def act(self, env, obs, info, wp: Waypoint) -> np.ndarray:
+    def act(self, env, obs, info, wp: Waypoint, attempt: int = 0) -> np.ndarray:
         return np.asarray(env.oracle_action(wp.state), dtype=np.float64)
 
-    def act_many(self, envs, obs, infos, wps) -> list[np.ndarray]:
+    def act_many(self, envs, obs, infos, wps, attempts=None) -> list[np.ndarray]:
         return [self.act(e, o, i, w) for e, o, i, w in zip(envs, obs, infos, wps)]
 
 
 class LearnedServo:
     name = "learned"
 
-    def __init__(self, model, obs_kind: str = "image"):
+    def __init__(self, model, obs_kind: str = "image", retries: int = 0):
         self.model = model
         self.obs_kind = obs_kind
+        self.retries = int(retries) if getattr(model, "has_candidates", False) else 0
+        """after a frame that repeated (a missed pick), the attempt-th candidate action, up to this many
+        (`ClosedLoopConfig.servo_retries`; 0 for a model without candidates)"""
         self.batched = False
         """`act_many` predicts a batch with one call (set by the evaluation once `batch_invariant` holds for
         the model); False: one call per episode"""
@@ -51,21 +55,28 @@ class LearnedServo:
             return obs[None], wp.image[None]
         return np.asarray(info["state"], np.float32)[None], np.asarray(wp.state, np.float32)[None]
 
-    def act(self, env, obs, info, wp: Waypoint) -> np.ndarray:
-        return self.model.predict(*self._inputs(obs, info, wp))[0]
+    def _predict(self, current, target, attempts) -> np.ndarray:
+        if self.retries and any(attempts):
+            return self.model.predict(current, target, attempts=attempts)
+        return self.model.predict(current, target)
 
-    def act_many(self, envs, obs, infos, wps) -> list[np.ndarray]:
-        """The actions of several episodes (the lockstep's live ones): one model call when batched."""
+    def act(self, env, obs, info, wp: Waypoint, attempt: int = 0) -> np.ndarray:
+        return self._predict(*self._inputs(obs, info, wp), [attempt])[0]
+
+    def act_many(self, envs, obs, infos, wps, attempts=None) -> list[np.ndarray]:
+        """The actions of several episodes (the lockstep's live ones): one model call when batched.
+        attempts: per episode, the candidate to take (0: the plain prediction; `retries`)."""
+        attempts = [0] * len(obs) if attempts is None else list(attempts)
         if len(obs) == 1 or not self.batched:
-            return [self.act(e, o, i, w) for e, o, i, w in zip(envs, obs, infos, wps)]
+            return [self.act(e, o, i, w, k) for e, o, i, w, k in zip(envs, obs, infos, wps, attempts)]
         from plan2vec.nets import batch_of_ones
         pairs = [self._inputs(o, i, w) for o, i, w in zip(obs, infos, wps)]
         with batch_of_ones():
-            a = self.model.predict(np.concatenate([c for c, _ in pairs]), np.concatenate([t for _, t in pairs]))
+            a = self._predict(np.concatenate([c for c, _ in pairs]), np.concatenate([t for _, t in pairs]), attempts)
         return list(a)
 
 
-def make_servo(name: str, inverse_model_path: Path | None = None, device: str = "auto"):
+def make_servo(name: str, inverse_model_path: Path | None = None, device: str = "auto", retries: int = 0):
     if name == "oracle":
         return OracleServo()
     if name == "learned":
@@ -75,5 +86,5 @@ def make_servo(name: str, inverse_model_path: Path | None = None, device: str = 
         from eval.inverse_model import InverseModel
         m = InverseModel.load(inverse_model_path, device)
         obs_kind = "image" if len(m.obs_shape) == 3 else "state"
-        return LearnedServo(m, obs_kind)
+        return LearnedServo(m, obs_kind, retries)
     raise ValueError(f"unknown servo {name!r}; known: {', '.join(SERVOS)}")

@@ -47,3 +47,30 @@ def test_bad_inputs_name_the_problem(bench, tmp_path, monkeypatch):
     (tmp_path / "r" / "rope-far" / "x.summary.json").write_text("{")
     with pytest.raises(SystemExit, match=r"x\.summary\.json: not a readable summary"):
         bench.closed_loop(tmp_path / "r", 5000, 0)
+
+
+def _variant_results(root, successes, mins, repeated, key="k1", frames=5000):
+    d = root / "rope-far"
+    d.mkdir(parents=True, exist_ok=True)
+    recs = [{"result_key": key, "episode_set": "dev", "data_frames": frames, "seed": 0, "episode": i,
+             "success": s, "min_distance": m, "repeated_frames": r, "agent": {"servo_retries": 3},
+             "inverse_model": str(root / "inv.pt"), "inverse_model_sha": "abc", "code_version": "x"}
+            for i, (s, m, r) in enumerate(zip(successes, mins, repeated))]
+    (d / f"oracle--learned--{key}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    (root / "inv.json").write_text(json.dumps({"steps": 4500, "val_pick_error_median_m": 0.0155,
+                                               "val_place_error_median_m": 0.0141}))
+
+
+def test_a_servo_variant_row_counts_successes_near_misses_and_missed_picks(bench, tmp_path):
+    _variant_results(tmp_path / "a", [True, False, True, False], [0.01, 0.03, 0.02, 0.05], [0, 2, 1, 0])
+    v = bench.servo_variant("retries", tmp_path / "a", 5000)
+    assert v["success"] == 0.5 and v["failures_min_distance_m"] == [0.03, 0.04, 0.05]
+    assert v["episodes_with_a_repeated_frame"] == 2 and v["servo_retries"] == 3
+    assert v["inverse_model"] == {"steps": 4500, "pick_error_m": 0.0155, "place_error_m": 0.0141}
+    md = bench.table({"rows": [_row(5000, 0.5)], "servo_variants": [v]})
+    assert "| retries | 5000, 0 | 50% (4) | 0.030 / 0.040 / 0.050 | 2 | 3 | 4500 | 1.6 cm / 1.4 cm |" in md
+    with pytest.raises(SystemExit, match="no rope-far dev result of oracle with the learned servo at 10000"):
+        bench.servo_variant("x", tmp_path / "a", 10000)
+    _variant_results(tmp_path / "a", [True], [0.01], [0], key="k2")
+    with pytest.raises(SystemExit, match="2 oracle/learned dev results"):
+        bench.servo_variant("x", tmp_path / "a", 5000)
