@@ -55,13 +55,13 @@ def data_max_move() -> float:
     return float(inspect.signature(random_pick_place).parameters["max_disp"].default)
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> list[float]:
-    """95 % Wilson score interval of a success rate k / n."""
+def wilson(k: int, n: int) -> list[float]:
+    """95 % Wilson score interval of a success rate k / n (scipy's `binomtest(...).proportion_ci`)."""
+    from scipy.stats import binomtest
     if n <= 0:
         raise ValueError(f"wilson: n must be positive, got {n}")
-    p, d = k / n, 1 + z * z / n
-    c, h = (p + z * z / (2 * n)) / d, z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return [round(float(max(0.0, c - h)), 4), round(float(min(1.0, c + h)), 4)]
+    ci = binomtest(int(k), int(n)).proportion_ci(0.95, method="wilson")
+    return [round(float(ci.low), 4), round(float(ci.high), 4)]
 
 
 def _pct(x) -> dict:

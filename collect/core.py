@@ -174,7 +174,7 @@ def _grow_from(src: Path, out: Path, meta: dict, shards: list[list[int]], todo: 
     why = grow_mismatch(src, meta)
     if why:
         raise GrowFromError(f"--grow-from: {why}")
-    from collect.dataset import verify_shard
+    from collect.dataset import DatasetError, verify_shard
     left, lent = [], 0
     for i in todo:
         have = src / "shards" / shard_name(i)
@@ -182,7 +182,12 @@ def _grow_from(src: Path, out: Path, meta: dict, shards: list[list[int]], todo: 
         if info is None:
             left.append(i)
             continue
-        verify_shard(have)
+        try:
+            verify_shard(have)
+        except DatasetError as e:  # a damaged source shard: this one is simulated again (the same bytes)
+            print(f"[collect] --grow-from: {e}; collecting shard {i} instead", flush=True)
+            left.append(i)
+            continue
         table = np.load(have / "episodes.npy")
         if [int(e) for e in table[:, 0]] != shards[i]:  # the smaller set's last shard may hold fewer episodes
             left.append(i)

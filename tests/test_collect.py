@@ -208,5 +208,14 @@ def test_a_larger_collection_grows_from_a_smaller_ones_shards(tmp_path):
     with pytest.raises(CollectError, match=r"--grow-from: .* is another collection \(seed: 4 there, 5 here\)"):
         collect(CollectConfig(n=100, seed=5, grow_from=small, **kw), out=tmp_path / "other", progress=False)
     assert smaller_data_set(tmp_path / "pointmass-open-n200-s4", 200) == grown
+    # a source shard whose bytes no longer match its crc32 is collected again, not linked
+    bad = small / "shards" / "shard_00001" / "actions.npy"
+    raw = bytearray(bad.read_bytes())
+    raw[-1] ^= 0xFF
+    bad.write_bytes(bytes(raw))
+    regrown = collect(CollectConfig(n=100, seed=4, grow_from=small, **kw), out=tmp_path / "regrown", progress=False)
+    assert files(regrown) == files(fresh)
+    assert (regrown / "shards/shard_00001/actions.npy").stat().st_ino != bad.stat().st_ino
+    assert (regrown / shard0).stat().st_ino == (small / shard0).stat().st_ino
     assert smaller_data_set(tmp_path / "pointmass-open-n80-s4", 80) == small
     assert smaller_data_set(tmp_path / "pointmass-open-n50-s4", 50) is None
