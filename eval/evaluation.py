@@ -380,7 +380,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
     order = list(range(len(all_jobs)))
     if _take is not None:  # an evaluation process takes the jobs that run one episode at a time first (random):
         # the longest, they would otherwise be the tail that one process runs while the others wait
-        order.sort(key=lambda k: all_jobs[k][0].planner != "random")
+        from eval.planners import planner_class
+        order.sort(key=lambda k: planner_class(all_jobs[k][0].planner).episode_independent)
     for k in order:
         method, servo = all_jobs[k]
         cfg = job_cfg

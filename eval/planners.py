@@ -346,6 +346,15 @@ def state_separation(env, graph: GraphView):
     return sep
 
 
+def planner_class(name: str) -> type[Planner]:
+    """The class `make_planner(name)` builds (for what a planner is before one is built)."""
+    classes = {"greedy": GreedyPlanner, "gt-greedy": GreedyPlanner, "interp": InterpPlanner,
+               "dijkstra": ShortestPathPlanner, "oracle": ShortestPathPlanner, "random": RandomPlanner}
+    if name not in classes:
+        raise PlannerError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    return classes[name]
+
+
 def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, lookahead: int = 1,
                  interp_step: float = 1.0, dijkstra_weight: str = "metric", seed: int = 0,
                  min_separation: float = 0.9, max_hops: int = 8, env=None, representation=None,

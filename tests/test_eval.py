@@ -698,3 +698,13 @@ def test_a_capped_graph_names_its_node_set_in_the_privileged_planners_identity()
     assert ident("oracle", None)["graph"] == {"kind": "ground-truth", "files_hash": None}  # keys as before
     assert ident("oracle", "abc")["graph"]["nodes"] == "abc"  # the node set the ground-truth graph is built on
     assert "nodes" not in ident("dijkstra", "abc")["graph"]  # the run's graph hash names it already
+
+
+def test_planner_class_names_what_make_planner_builds():
+    """The job order reads whether a planner's episodes are independent from its class, not its name."""
+    from eval.planners import PLANNERS, Planner, PlannerError, RandomPlanner, ShortestPathPlanner, planner_class
+    assert all(issubclass(planner_class(n), Planner) for n in PLANNERS)
+    assert planner_class("random") is RandomPlanner and not planner_class("random").episode_independent
+    assert planner_class("oracle") is ShortestPathPlanner and planner_class("dijkstra").episode_independent
+    with pytest.raises(PlannerError, match="unknown planner 'astar'"):
+        planner_class("astar")
