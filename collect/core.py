@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 
 from collect.dataset import (FORMAT_VERSION, DatasetError, atomic_write_text, clean_temporaries, read_meta, shard_info,
-                             shard_name)
+                             shard_name, verify_shard)
 from collect.errors import CollectError, GrowFromError
 from collect.policies import settings_for
 # re-exported: the shard worker used to live here (tests/test_rope.py patches core._ENV_CACHE, reads episode_seeds)
@@ -174,7 +174,6 @@ def _grow_from(src: Path, out: Path, meta: dict, shards: list[list[int]], todo: 
     why = grow_mismatch(src, meta)
     if why:
         raise GrowFromError(f"--grow-from: {why}")
-    from collect.dataset import DatasetError, verify_shard
     left, lent = [], 0
     for i in todo:
         have = src / "shards" / shard_name(i)

@@ -51,7 +51,7 @@ from eval.scoring import bootstrap_ci
 # names of it are re-exported here, where the leaderboard, the web page and bench/ import them from
 from eval.evaluation import EVAL_COST_VERSION  # noqa: E402,F401
 from eval.jobs import (AGENT_FIELDS, agent_settings, file_sha, identity, inverse_pair_range,  # noqa: E402,F401
-                       protocol, setting_diffs, settings_label, short_hash)
+                       protocol, servo_has_candidates, setting_diffs, settings_label, short_hash)
 from eval.rollout import StuckEscape, image_step_change, rollout_episode  # noqa: E402,F401
 
 
@@ -98,6 +98,11 @@ def check_inputs(cfg: ClosedLoopConfig) -> None:
                          f"{cfg.cleanup_failures}, {cfg.cleanup_episodes})")
     import sim
     sim.task_info(cfg.task)
+    if cfg.servo_retries < 0:
+        raise SystemExit(f"error: --servo-retries {cfg.servo_retries}: expected 0 (off) or more")
+    if cfg.servo_retries and (not servo_has_candidates(cfg.task) or cfg.inverse.arch not in ("auto", "heatmap")):
+        raise SystemExit(f"error: --servo-retries applies to the pick-and-place heatmap servo only (the rope's "
+                         f"tiers), not to {cfg.task} with --inverse.arch {cfg.inverse.arch}")
     rep_configs(cfg)  # resolves every representation and its config
     data, run = default_data(cfg).resolve(), default_run(cfg).resolve()
     if run == data or data in run.parents:

@@ -71,6 +71,10 @@ def test_a_servo_variant_row_counts_successes_near_misses_and_missed_picks(bench
     assert "| retries | 5000, 0 | 50% (4) | 0.030 / 0.040 / 0.050 | 2 | 3 | 4500 | 1.6 cm / 1.4 cm |" in md
     with pytest.raises(SystemExit, match="no rope-far dev result of oracle with the learned servo at 10000"):
         bench.servo_variant("x", tmp_path / "a", 10000)
+    (tmp_path / "b" / "rope-far").mkdir(parents=True)
+    (tmp_path / "b" / "rope-far" / "oracle--learned--x.jsonl").write_text("{not json\n")
+    with pytest.raises(SystemExit, match=r"oracle--learned--x\.jsonl: not a readable result file"):
+        bench.servo_variant("x", tmp_path / "b", 5000)
     _variant_results(tmp_path / "a", [True], [0.01], [0], key="k2")
     with pytest.raises(SystemExit, match="2 oracle/learned dev results"):
         bench.servo_variant("x", tmp_path / "a", 5000)

@@ -119,3 +119,14 @@ def test_retries_enter_the_protocol_only_when_on_and_only_where_the_servo_has_ca
     assert agent_key(ClosedLoopConfig(task="rope-far", servo_retries=3)) != agent_key(ClosedLoopConfig(task="rope-far"))
     nav = ClosedLoopConfig(task="pointmaze-medium", servo_retries=3)  # its regressing servo has no candidates
     assert "servo_retries" not in agent_settings(nav)
+
+
+def test_bad_retry_settings_are_named_before_anything_runs():
+    import pytest
+
+    from eval.closed_loop import check_inputs
+    from eval.config import ClosedLoopConfig
+    with pytest.raises(SystemExit, match=r"--servo-retries -1: expected 0 \(off\) or more"):
+        check_inputs(ClosedLoopConfig(task="rope-far", servo_retries=-1))
+    with pytest.raises(SystemExit, match="heatmap servo only .* not to pointmaze-medium"):
+        check_inputs(ClosedLoopConfig(task="pointmaze-medium", servo_retries=2))
