@@ -108,6 +108,9 @@ class LeaderboardConfig:
     protocol; the trained models are reused, nothing is trained again) on --escape-off-servos"""
     escape_off_servos: tuple[str, ...] = ("learned",)
     """--run: servos of the escape-off rows (those of --servos only)"""
+    avoid_revisits: bool | None = None
+    """--run: greedy planners avoid revisits in every job (eval/closed_loop.py --avoid-revisits); default: the
+    closed loop's default. It changes only the greedy planners' records (their planner settings)"""
     cleanup: bool = False
     """--run: after each default job, evaluate its methods again after the graph clean-up (eval/cleanup.py:
     each method practises on the clean-up episodes and the edges it got stuck on are removed; the trained
@@ -519,7 +522,9 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
         cl = ClosedLoopConfig(task=task, frames=frames, seed=seed, run=runs, methods=keep,
                               data=root / "data" / f"{learn}-n{frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
-                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2, **overrides,
+                              episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2,
+                              **({} if cfg.avoid_revisits is None else {"avoid_revisits": cfg.avoid_revisits}),
+                              **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / learn / f"main-n{frames}-s{seed}" / "inverse_model.pt",
                               eval_workers=cfg.eval_workers, progress=cfg.progress)
