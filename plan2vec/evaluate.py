@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.sparse.csgraph import shortest_path
 
-from plan2vec.planning_game import GraphTables, graph_planning_success
+from plan2vec.planning_game import SLACK, GraphTables, graph_planning_success, graph_planning_success_slack
 
 EVAL_SEED = 12345  # fixed: every run of every method is scored on the same pairs of a graph
 
@@ -123,6 +123,8 @@ def evaluate_run(run, data=None, horizon: int = 50, pairs: int = 500, min_hops: 
         out[f"success{key}"] = r["success"]
         out[f"mean_steps{key}"] = r["mean_steps"]
         out[f"steps_over_optimal{key}"] = float((r["steps"][ok] / np.maximum(hops[ok], 1)).mean()) if ok.any() else None
+    out["success_slack"] = graph_planning_success_slack(z, s, g, hops, tables)["success"]
+    out["slack"] = SLACK
     return out
 
 

@@ -446,3 +446,24 @@ def graph_planning_success(adj, node_latents, starts, goals, horizon: int, table
     return {"success": float(ok.mean()) if len(ok) else float("nan"),
             "mean_steps": float(res.hops[ok].mean()) if ok.any() else float("nan"),
             "n": int(len(ok)), "steps": steps}
+
+
+SLACK = 2.0  # the closed loop's budget factor on the mazes: ceil(2 × geodesic / step) + 20 decisions
+
+
+def graph_planning_success_slack(node_latents, starts, goals, optimal_hops, tables: GraphTables,
+                                 slack: float = SLACK, avoid_revisits: bool = True) -> dict:
+    """Graph planning success with a budget per pair that follows its length: pair i succeeds when the
+    walk of `graph_planning_success` reaches the goal's neighbourhood within ceil(slack × optimal_hops[i])
+    hops. A fixed horizon counts as failures the pairs longer than it (on the large maze the held-out pairs
+    reach 66 hops, beyond the game's 50): this score is the same demand on a pair of any length.
+
+    Returns dict(success, slack, max_budget)."""
+    hops = np.asarray(optimal_hops, dtype=np.int64)
+    budget = np.ceil(slack * np.maximum(hops, 1)).astype(np.int64)
+    if len(budget) == 0:
+        return {"success": float("nan"), "slack": float(slack), "max_budget": 0}
+    r = graph_planning_success(None, node_latents, starts, goals, int(budget.max()), tables=tables,
+                               avoid_revisits=avoid_revisits)
+    ok = (r["steps"] >= 0) & (r["steps"] <= budget)
+    return {"success": float(ok.mean()), "slack": float(slack), "max_budget": int(budget.max())}

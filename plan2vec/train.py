@@ -49,8 +49,9 @@ from plan2vec.graph import GraphConfig
 from plan2vec.local_metric import LocalMetricConfig
 from plan2vec.nets import pick_device, seed_torch
 from plan2vec.value_sweeps import GoalBank, goal_values, latent_values
-from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
-                                    edge_costs, graph_planning_success, hop_range, play, sample_pairs, transitions_from_games)
+from plan2vec.planning_game import (SLACK, GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets,
+                                    default_gamma, edge_costs, graph_planning_success, graph_planning_success_slack,
+                                    hop_range, play, sample_pairs, transitions_from_games)
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ["step", "epoch", "wall_s", "loss", "v_mean", "target_mean", "game_reached", "game_hops",
@@ -660,6 +661,7 @@ def train(cfg: TrainConfig) -> dict:
             out[f"success{key}"] = r["success"]
             out[f"mean_steps{key}"] = r["mean_steps"]
             out[f"steps_over_optimal{key}"] = float((r["steps"][ok] / np.maximum(ehops[ok], 1)).mean()) if ok.any() else None
+        out["success_slack"] = graph_planning_success_slack(latents, es, eg, ehops, eval_tables)["success"]
         return out
 
     final = score(node_latents)
@@ -684,7 +686,9 @@ def train(cfg: TrainConfig) -> dict:
             "pairs_from": how, "min_hops": cfg.vi.eval_min_hops, "eval_seed": EVAL_SEED,
             "definition": "greedy on V over graph neighbours from held-out start nodes; success = the goal or a "
                           "graph neighbour of it reached within `horizon` hops; 'success' skips visited nodes "
-                          "while an unvisited neighbour exists, 'success_plain' is memoryless greedy",
+                          "while an unvisited neighbour exists, 'success_plain' is memoryless greedy; "
+                          "'success_slack': as 'success', each pair within ceil(slack × its optimal hops)",
+            "slack": SLACK,
             "latents": "node_latents.npy (online φ)"},
         "reference_state_latents": {**score(np.asarray(state_xy, np.float32)),
                                     "what": "the same greedy planner with ground-truth positions as latents "

@@ -19,7 +19,8 @@ from collect.dataset import open_dataset
 from plan2vec.evaluate import heldout_pairs
 from plan2vec.global_metric import GlobalMetric, GlobalMetricConfig
 from plan2vec.planning_game import (GraphTables, PlanningGameConfig, ReplayBuffer, bellman_targets, default_gamma,
-                                    edge_costs, graph_planning_success, play, sample_pairs, transitions_from_games)
+                                    edge_costs, graph_planning_success, graph_planning_success_slack, play,
+                                    sample_pairs, transitions_from_games)
 from plan2vec.train import ValueIteration, ValueIterationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,6 +109,13 @@ def test_graph_planning_success_on_a_chain():
     assert r["success"] == 1.0 and r["steps"].tolist() == [13]
     assert graph_planning_success(a, z, [0], [9], horizon=7)["success"] == 0.0  # horizon too short
     assert graph_planning_success(a, z, [0], [9], horizon=8)["mean_steps"] == 8.0
+    # the slack score gives each pair ceil(slack × its optimal hops): the detour of 13 hops round the local
+    # minimum (optimal 4) fails at slack 2 (8 hops) and passes at 4 (16); the straight pair 0→9 (8 of 9) passes
+    tables = GraphTables(a)
+    two = graph_planning_success_slack(bad, [4, 0], [0, 9], [4, 9], tables, slack=2.0)
+    assert two == {"success": 0.5, "slack": 2.0, "max_budget": 18}
+    assert graph_planning_success_slack(bad, [4, 0], [0, 9], [4, 9], tables, slack=4.0)["success"] == 1.0
+    assert graph_planning_success_slack(z, [0], [9], [9], tables, slack=0.7)["success"] == 0.0  # 8 hops > ceil(6.3)
 
 
 def test_tables_lookup_reached_and_costs(state_graph, small_ds):
@@ -228,6 +236,7 @@ def test_cli_image_run_writes_the_run_folder_contract(small_ds, tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     gps = summary["graph_planning_success"]
     assert 0 <= gps["success"] <= 1 and gps["n_pairs"] == 100 and summary["steps"] == 30
+    assert gps["slack"] == 2.0 and 0 <= gps["success_slack"] <= 1
     # the budget rule is recorded beside the budget given (--vi.updates overrides it)
     assert summary["budget"]["given"] == 30 and summary["budget"]["updates"] == 8000
     assert summary["budget"]["nodes"] == graph.n_nodes and "√" in summary["budget"]["rule"]
