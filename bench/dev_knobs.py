@@ -46,6 +46,9 @@ KNOBS: dict[str, tuple[tuple, tuple[str, ...] | None]] = {
     "lrta": ((False, True), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy")),
     "avoid_revisits": ((False, True), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                        "crl/greedy", "hilp/greedy", "qrl/greedy")),
+    # avoid_revisits counting only the nodes the agent stood on (settings() turns avoid_revisits on with it)
+    "revisit_memory": (("stood",), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
+                                    "crl/greedy", "hilp/greedy", "qrl/greedy")),
 }
 METHODS = ("plan2vec/greedy", "dijkstra")
 DEFAULTS = ClosedLoopConfig()
@@ -92,6 +95,8 @@ def settings(method: str, knob: str, value) -> dict:
     """ClosedLoopConfig overrides for one knob value (cleanup_failures 0 = the clean-up off)."""
     if knob == "cleanup_failures":
         return {"cleanup": bool(value), "cleanup_failures": int(value) if value else DEFAULTS.cleanup_failures}
+    if knob == "revisit_memory":  # a refinement of avoid_revisits: on with it
+        return {"avoid_revisits": True, "revisit_memory": value}
     return {knob: value}
 
 

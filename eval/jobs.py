@@ -115,8 +115,9 @@ PLANNER_FIELDS = {"interp": ("interp_step",), "dijkstra": ("dijkstra_weight",)}
 # settings of one planner that a result records only when they differ from LEGACY, the value every result
 # made before the setting existed had: those results keep their hash, and a record without the field reads
 # as LEGACY (an ablation row named by it once the default is another value)
-PLANNER_OPTIONAL = {"greedy": ("avoid_revisits",), "gt-greedy": ("avoid_revisits",)}
-LEGACY = {"avoid_revisits": False}
+PLANNER_OPTIONAL = {"greedy": ("avoid_revisits", "revisit_memory"), "gt-greedy": ("avoid_revisits", "revisit_memory")}
+LEGACY = {"avoid_revisits": False, "revisit_memory": "chain"}
+REQUIRES = {"revisit_memory": "avoid_revisits"}  # recorded only while the setting it refines is on
 
 
 def with_legacy(planner: str | None, settings: dict | None) -> dict:
@@ -127,7 +128,8 @@ def with_legacy(planner: str | None, settings: dict | None) -> dict:
 def planner_settings(cfg: ClosedLoopConfig, planner: str) -> dict:
     """The settings of `planner` a result depends on (its identity's planner settings)."""
     out = {k: getattr(cfg, k) for k in PLANNER_FIELDS.get(planner, ())}
-    out.update({k: getattr(cfg, k) for k in PLANNER_OPTIONAL.get(planner, ()) if getattr(cfg, k) != LEGACY[k]})
+    out.update({k: getattr(cfg, k) for k in PLANNER_OPTIONAL.get(planner, ())
+                if getattr(cfg, k) != LEGACY[k] and getattr(cfg, REQUIRES.get(k, k))})
     return out
 
 

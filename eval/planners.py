@@ -144,7 +144,8 @@ class GreedyPlanner(Planner):
     """Step to the neighbour whose latent is nearest the goal's under the representation's distance."""
 
     def __init__(self, graph: GraphView, node_latents: np.ndarray, name: str = "greedy", lookahead: int = 1,
-                 distance=None, lrta: bool = False, avoid_revisits: bool = False, **sep):
+                 distance=None, lrta: bool = False, avoid_revisits: bool = False, revisit_memory: str = "chain",
+                 **sep):
         super().__init__(graph, lookahead, **sep)
         self.z = np.asarray(node_latents, dtype=np.float32)
         self.name = name
@@ -153,7 +154,10 @@ class GreedyPlanner(Planner):
         self.lrta = bool(lrta)
         self.raised: dict[int, float] = {}  # LRTA*: V of the nodes this episode has raised
         self.avoid_revisits = bool(avoid_revisits)
-        self.visits: dict[int, int] = {}  # avoid_revisits: how often this episode stood on or chained through a node
+        self.visits: dict[int, int] = {}  # avoid_revisits: how often this episode stood on (or chained through) a node
+        if revisit_memory not in ("chain", "stood"):
+            raise PlannerError(f"revisit_memory must be 'chain' or 'stood', got {revisit_memory!r}")
+        self.revisit_memory = revisit_memory
         self.hop = median_edge_distance(graph, self.z, self.distance) if self.lrta else 0.0
 
     def begin(self, goal_node, goal_feature=None):
@@ -179,8 +183,8 @@ class GreedyPlanner(Planner):
                 here = float(self.value(np.array([int(current)]))[0])
                 self.raised[int(current)] = max(here, self.hop + float(self.value(nb).min()))
         out = super().next(current)
-        if self.avoid_revisits:  # the current node and the nodes chained through (the goal's entry too)
-            for n in dict.fromkeys(int(n) for n in self.chain):
+        if self.avoid_revisits:  # the current node, and with 'chain' the nodes chained through (the goal's entry too)
+            for n in dict.fromkeys(int(n) for n in (self.chain if self.revisit_memory == "chain" else [current])):
                 self.visits[n] = self.visits.get(n, 0) + 1
         return out
 
@@ -369,7 +373,8 @@ def planner_class(name: str) -> type[Planner]:
 def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, lookahead: int = 1,
                  interp_step: float = 1.0, dijkstra_weight: str = "metric", seed: int = 0,
                  min_separation: float = 0.9, max_hops: int = 8, env=None, representation=None,
-                 label: str | None = None, lrta: bool = False, avoid_revisits: bool = False) -> Planner:
+                 label: str | None = None, lrta: bool = False, avoid_revisits: bool = False,
+                 revisit_memory: str = "chain") -> Planner:
     """Build planner `name` (greedy, interp, dijkstra, oracle, random) on the run's graph (RunModels,
     `eval.models`) or the ground-truth graph. greedy and interp plan with `representation`
     (an `eval.models.LoadedRepresentation`: node latents and a distance).
@@ -399,7 +404,7 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
         if env is None or models.node_positions is None:
             raise PlannerError("gt-greedy needs the task and the graph nodes' recorded positions")
         p = GreedyPlanner(models.graph, models.node_positions, label, lookahead, lrta=lrta,
-                          avoid_revisits=avoid_revisits, **sep)
+                          avoid_revisits=avoid_revisits, revisit_memory=revisit_memory, **sep)
         p.goal_from_state = lambda goal_state: np.asarray(goal_state, np.float32)[: models.node_positions.shape[1]]
         return p
     if name == "dijkstra":
@@ -412,7 +417,7 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
     if name == "greedy":
         return GreedyPlanner(models.graph, representation.node_latents, label, lookahead,
                              distance=representation.planning_distance(), lrta=lrta,
-                             avoid_revisits=avoid_revisits, **sep)
+                             avoid_revisits=avoid_revisits, revisit_memory=revisit_memory, **sep)
     if not representation.straight_lines:
         raise PlannerError(f"representation {representation.name!r} says straight lines in its latent space mean "
                            "nothing (straight_lines = False): the interp planner does not apply")

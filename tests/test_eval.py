@@ -22,7 +22,7 @@ from eval.closed_loop import ClosedLoopConfig, evaluate
 from eval.latents import LoadedRepresentation
 from eval.models import GraphView, RunModels, faiss_search
 from eval.oracle_graph import ground_truth_graph
-from eval.planners import GOAL, GreedyPlanner, InterpPlanner, RandomPlanner, ShortestPathPlanner
+from eval.planners import GOAL, GreedyPlanner, InterpPlanner, PlannerError, RandomPlanner, ShortestPathPlanner
 from eval.scoring import EpisodeTracker, bootstrap_ci
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -230,6 +230,16 @@ def test_avoiding_revisits_prefers_the_least_visited_neighbour():
     copy_.begin(24)
     copy_.next(12)
     assert copy_.visits.get(12) == 1 and 12 not in p.visits
+    # 'chain' marks every node a decision chained through; 'stood' only the node the agent stood on, so a
+    # waypoint the servo never reached is as fresh at the next decision as before
+    for memory, marked in (("chain", {0, 5, 10}), ("stood", {0})):
+        q = GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory=memory, min_separation=1.5,
+                          separation=lambda c, nodes: np.abs(np.asarray(nodes) // 5 - c // 5) + np.abs(np.asarray(nodes) % 5 - c % 5))
+        q.begin(20)  # straight down the first column: 0 → 5 → 10 is one decision's chain (2 hops ≥ 1.5)
+        q.next(0)
+        assert set(q.visits) == marked, (memory, q.visits)
+    with pytest.raises(PlannerError, match="revisit_memory"):
+        GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory="both")
 
 
 def test_dijkstra_routes_round_banned_nodes_and_searches_only_when_bans_change():
@@ -713,6 +723,12 @@ def test_avoid_revisits_is_a_greedy_planner_setting_recorded_only_when_on(monkey
     assert jobs.planner_settings(off, "greedy") == {}  # the greedy results made before the option keep theirs
     assert jobs.planner_settings(on, "greedy") == {"avoid_revisits": True} == jobs.planner_settings(on, "gt-greedy")
     assert jobs.planner_settings(on, "dijkstra") == {"dijkstra_weight": "metric"}
+    # its refinement is recorded only while it is on and not the legacy 'chain'
+    stood = ClosedLoopConfig(avoid_revisits=True, revisit_memory="stood")
+    assert jobs.planner_settings(stood, "greedy") == {"avoid_revisits": True, "revisit_memory": "stood"}
+    assert jobs.planner_settings(ClosedLoopConfig(revisit_memory="stood"), "greedy") == {}
+    assert jobs.setting_diffs({}, {"avoid_revisits": True, "revisit_memory": "stood"}, "greedy") == {
+        "avoid_revisits": True, "revisit_memory": "stood"}
     assert jobs.settings_label("default", jobs.agent_settings(on), {"avoid_revisits": True}, "greedy") == "avoid_revisits=True"
     # with the option the default, a greedy record without the field is the legacy walk: an ablation row
     monkeypatch.setattr(jobs, "ClosedLoopConfig", lambda: on)
