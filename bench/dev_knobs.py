@@ -47,7 +47,7 @@ KNOBS: dict[str, tuple[tuple, tuple[str, ...] | None]] = {
     "avoid_revisits": ((False, True), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                        "crl/greedy", "hilp/greedy", "qrl/greedy")),
     # avoid_revisits counting only the nodes the agent stood on (settings() turns avoid_revisits on with it)
-    "revisit_memory": (("stood",), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
+    "revisit_memory": (("stood", "entered"), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                     "crl/greedy", "hilp/greedy", "qrl/greedy")),
 }
 METHODS = ("plan2vec/greedy", "dijkstra")

@@ -88,11 +88,13 @@ class ClosedLoopConfig:
     revisits); in a dead end it backs out along the least-visited nodes instead of oscillating. A memoryless
     greedy walk returns into a local minimum of V at every decision; this one leaves it. A greedy result's
     planner settings carry it only when on (a record without it is the memoryless walk)"""
-    revisit_memory: Literal["chain", "stood"] = "chain"
+    revisit_memory: Literal["chain", "stood", "entered"] = "chain"
     """with avoid_revisits, what counts as a visit: 'chain' — the node the agent stood on and every node
     its decision chained through (planned, whether or not the servo got there); 'stood' — only the node
-    the agent was localised on at each decision, so a waypoint the servo missed stays as fresh as before.
-    In a greedy result's planner settings only when avoid_revisits is on and this is not 'chain'"""
+    the agent was localised on at each decision, so a waypoint the servo missed stays as fresh as before;
+    'entered' — as 'stood', but a node counts once per entry: decisions that find the agent still on the
+    node it stood on at the last one (the servo did not move it off) add nothing. In a greedy result's
+    planner settings only when avoid_revisits is on and this is not 'chain'"""
     escape: bool = True
     """stuck escape: when the image has not changed over `stuck_window` decisions, the waypoints chosen in
     that window are banned for the rest of the episode and the planner picks another way (a servo pinned at

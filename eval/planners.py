@@ -155,9 +155,10 @@ class GreedyPlanner(Planner):
         self.raised: dict[int, float] = {}  # LRTA*: V of the nodes this episode has raised
         self.avoid_revisits = bool(avoid_revisits)
         self.visits: dict[int, int] = {}  # avoid_revisits: how often this episode stood on (or chained through) a node
-        if revisit_memory not in ("chain", "stood"):
-            raise PlannerError(f"revisit_memory must be 'chain' or 'stood', got {revisit_memory!r}")
+        if revisit_memory not in ("chain", "stood", "entered"):
+            raise PlannerError(f"revisit_memory must be 'chain', 'stood' or 'entered', got {revisit_memory!r}")
         self.revisit_memory = revisit_memory
+        self.last_stood: int | None = None  # revisit_memory 'entered': the node of the last decision
         self.hop = median_edge_distance(graph, self.z, self.distance) if self.lrta else 0.0
 
     def begin(self, goal_node, goal_feature=None):
@@ -165,6 +166,7 @@ class GreedyPlanner(Planner):
         self.zg = np.asarray(goal_feature if goal_feature is not None else self.z[goal_node], np.float32).reshape(-1)
         self.raised = {}
         self.visits = {}  # a new dict, not cleared: the lockstep's shallow copies must not share one
+        self.last_stood = None
 
     def value(self, nodes: np.ndarray) -> np.ndarray:
         """V(node, goal): the representation's distance, or what LRTA* raised it to this episode (with LRTA*
@@ -184,7 +186,11 @@ class GreedyPlanner(Planner):
                 self.raised[int(current)] = max(here, self.hop + float(self.value(nb).min()))
         out = super().next(current)
         if self.avoid_revisits:  # the current node, and with 'chain' the nodes chained through (the goal's entry too)
-            for n in dict.fromkeys(int(n) for n in (self.chain if self.revisit_memory == "chain" else [current])):
+            marked = self.chain if self.revisit_memory == "chain" else [current]
+            if self.revisit_memory == "entered" and int(current) == self.last_stood:
+                marked = []  # still on the node of the last decision: not a new visit
+            self.last_stood = int(current)
+            for n in dict.fromkeys(int(n) for n in marked):
                 self.visits[n] = self.visits.get(n, 0) + 1
         return out
 

@@ -238,6 +238,12 @@ def test_avoiding_revisits_prefers_the_least_visited_neighbour():
         q.begin(20)  # straight down the first column: 0 → 5 → 10 is one decision's chain (2 hops ≥ 1.5)
         q.next(0)
         assert set(q.visits) == marked, (memory, q.visits)
+    # 'entered': a decision that finds the agent on the node of the last one (the servo did not move it) adds nothing
+    q = GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory="entered")
+    q.begin(24)
+    for node in (0, 0, 0, 1, 0):
+        q.next(node)
+    assert q.visits == {0: 2, 1: 1}
     with pytest.raises(PlannerError, match="revisit_memory"):
         GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory="both")
 
