@@ -49,6 +49,9 @@ KNOBS: dict[str, tuple[tuple, tuple[str, ...] | None]] = {
     # avoid_revisits counting only the nodes the agent stood on (settings() turns avoid_revisits on with it)
     "revisit_memory": (("stood", "entered"), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                     "crl/greedy", "hilp/greedy", "qrl/greedy")),
+    # the memory set aside near the goal (with the 'stood' memory; settings() turns both on)
+    "revisit_release": ((2.0,), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
+                                 "crl/greedy", "hilp/greedy", "qrl/greedy")),
 }
 METHODS = ("plan2vec/greedy", "dijkstra")
 DEFAULTS = ClosedLoopConfig()
@@ -97,6 +100,8 @@ def settings(method: str, knob: str, value) -> dict:
         return {"cleanup": bool(value), "cleanup_failures": int(value) if value else DEFAULTS.cleanup_failures}
     if knob == "revisit_memory":  # a refinement of avoid_revisits: on with it
         return {"avoid_revisits": True, "revisit_memory": value}
+    if knob == "revisit_release":
+        return {"avoid_revisits": True, "revisit_memory": "stood", "revisit_release": value}
     return {knob: value}
 
 

@@ -95,6 +95,11 @@ class ClosedLoopConfig:
     'entered' — as 'stood', but a node counts once per entry: decisions that find the agent still on the
     node it stood on at the last one (the servo did not move it off) add nothing. In a greedy result's
     planner settings only when avoid_revisits is on and this is not 'chain'"""
+    revisit_release: float = 0.0
+    """with avoid_revisits, the memory is set aside at a decision whose current node is within this many
+    median graph-edge lengths of the goal in the representation's own distance (plain greedy on V there:
+    near the goal the minimum of V is the goal, and an imprecise servo needs repeated tries at it); 0:
+    never. In a greedy result's planner settings only when avoid_revisits is on and this is not 0"""
     escape: bool = True
     """stuck escape: when the image has not changed over `stuck_window` decisions, the waypoints chosen in
     that window are banned for the rest of the episode and the planner picks another way (a servo pinned at

@@ -58,7 +58,7 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
                             dijkstra_weight=cfg.dijkstra_weight, seed=cfg.seed, min_separation=cfg.min_separation,
                             max_hops=cfg.max_hops, env=env, representation=representation, label=method.name,
                             lrta=cfg.lrta, avoid_revisits=cfg.avoid_revisits,
-                            revisit_memory=cfg.revisit_memory)
+                            revisit_memory=cfg.revisit_memory, revisit_release=cfg.revisit_release)
     planner = build(models)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
     servo = make_servo(servo_name, inverse_path, cfg.device, cfg.servo_retries)

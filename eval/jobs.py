@@ -115,9 +115,10 @@ PLANNER_FIELDS = {"interp": ("interp_step",), "dijkstra": ("dijkstra_weight",)}
 # settings of one planner that a result records only when they differ from LEGACY, the value every result
 # made before the setting existed had: those results keep their hash, and a record without the field reads
 # as LEGACY (an ablation row named by it once the default is another value)
-PLANNER_OPTIONAL = {"greedy": ("avoid_revisits", "revisit_memory"), "gt-greedy": ("avoid_revisits", "revisit_memory")}
-LEGACY = {"avoid_revisits": False, "revisit_memory": "chain"}
-REQUIRES = {"revisit_memory": "avoid_revisits"}  # recorded only while the setting it refines is on
+_REVISITS = ("avoid_revisits", "revisit_memory", "revisit_release")
+PLANNER_OPTIONAL = {"greedy": _REVISITS, "gt-greedy": _REVISITS}
+LEGACY = {"avoid_revisits": False, "revisit_memory": "chain", "revisit_release": 0.0}
+REQUIRES = {"revisit_memory": "avoid_revisits", "revisit_release": "avoid_revisits"}  # recorded only while it is on
 
 
 def with_legacy(planner: str | None, settings: dict | None) -> dict:

@@ -145,7 +145,7 @@ class GreedyPlanner(Planner):
 
     def __init__(self, graph: GraphView, node_latents: np.ndarray, name: str = "greedy", lookahead: int = 1,
                  distance=None, lrta: bool = False, avoid_revisits: bool = False, revisit_memory: str = "chain",
-                 **sep):
+                 revisit_release: float = 0.0, **sep):
         super().__init__(graph, lookahead, **sep)
         self.z = np.asarray(node_latents, dtype=np.float32)
         self.name = name
@@ -159,7 +159,9 @@ class GreedyPlanner(Planner):
             raise PlannerError(f"revisit_memory must be 'chain', 'stood' or 'entered', got {revisit_memory!r}")
         self.revisit_memory = revisit_memory
         self.last_stood: int | None = None  # revisit_memory 'entered': the node of the last decision
-        self.hop = median_edge_distance(graph, self.z, self.distance) if self.lrta else 0.0
+        self.revisit_release = float(revisit_release) if self.avoid_revisits else 0.0
+        self.released = False  # this decision: within revisit_release of the goal, memory set aside
+        self.hop = median_edge_distance(graph, self.z, self.distance) if (self.lrta or self.revisit_release) else 0.0
 
     def begin(self, goal_node, goal_feature=None):
         super().begin(goal_node)
@@ -184,6 +186,11 @@ class GreedyPlanner(Planner):
             if len(nb):
                 here = float(self.value(np.array([int(current)]))[0])
                 self.raised[int(current)] = max(here, self.hop + float(self.value(nb).min()))
+        if self.revisit_release:  # the representation's distance to the goal, in median edge lengths
+            d = float(np.asarray(self.distance(self.z[[int(current)]], self.zg)).reshape(-1)[0])
+            if self.distance is l2_distance:
+                d = np.sqrt(max(d, 0.0))
+            self.released = d <= self.revisit_release * self.hop
         out = super().next(current)
         if self.avoid_revisits:  # the current node, and with 'chain' the nodes chained through (the goal's entry too)
             marked = self.chain if self.revisit_memory == "chain" else [current]
@@ -198,7 +205,7 @@ class GreedyPlanner(Planner):
         nb = self.allowed(self.graph.neighbours(node))
         if len(nb) == 0:
             return GOAL
-        if self.avoid_revisits:  # the least-visited neighbours (this decision's chain counts), then the smallest V
+        if self.avoid_revisits and not self.released:  # the least-visited neighbours (this decision's chain counts), then the smallest V
             chain = set(self.chain)
             count = np.array([self.visits.get(int(n), 0) + (int(n) in chain) for n in nb])
             nb = nb[count == count.min()]
@@ -380,7 +387,7 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
                  interp_step: float = 1.0, dijkstra_weight: str = "metric", seed: int = 0,
                  min_separation: float = 0.9, max_hops: int = 8, env=None, representation=None,
                  label: str | None = None, lrta: bool = False, avoid_revisits: bool = False,
-                 revisit_memory: str = "chain") -> Planner:
+                 revisit_memory: str = "chain", revisit_release: float = 0.0) -> Planner:
     """Build planner `name` (greedy, interp, dijkstra, oracle, random) on the run's graph (RunModels,
     `eval.models`) or the ground-truth graph. greedy and interp plan with `representation`
     (an `eval.models.LoadedRepresentation`: node latents and a distance).
@@ -410,7 +417,8 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
         if env is None or models.node_positions is None:
             raise PlannerError("gt-greedy needs the task and the graph nodes' recorded positions")
         p = GreedyPlanner(models.graph, models.node_positions, label, lookahead, lrta=lrta,
-                          avoid_revisits=avoid_revisits, revisit_memory=revisit_memory, **sep)
+                          avoid_revisits=avoid_revisits, revisit_memory=revisit_memory,
+                          revisit_release=revisit_release, **sep)
         p.goal_from_state = lambda goal_state: np.asarray(goal_state, np.float32)[: models.node_positions.shape[1]]
         return p
     if name == "dijkstra":
@@ -423,7 +431,8 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
     if name == "greedy":
         return GreedyPlanner(models.graph, representation.node_latents, label, lookahead,
                              distance=representation.planning_distance(), lrta=lrta,
-                             avoid_revisits=avoid_revisits, revisit_memory=revisit_memory, **sep)
+                             avoid_revisits=avoid_revisits, revisit_memory=revisit_memory,
+                          revisit_release=revisit_release, **sep)
     if not representation.straight_lines:
         raise PlannerError(f"representation {representation.name!r} says straight lines in its latent space mean "
                            "nothing (straight_lines = False): the interp planner does not apply")

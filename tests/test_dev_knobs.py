@@ -28,7 +28,7 @@ def _recs(method, seed, success, **agent):
 def test_one_knob_at_a_time_and_the_defaults_once(knobs):
     jobs = knobs.jobs(knobs.KnobsConfig(methods=("plan2vec/greedy", "dijkstra")))
     greedy = [o for m, o in jobs if m == "plan2vec/greedy"]
-    assert len(greedy) == 18 and len(jobs) == 33  # dijkstra also tries hops; greedy also LRTA* and no revisits (3 ways)
+    assert len(greedy) == 19 and len(jobs) == 34  # dijkstra also tries hops; greedy also LRTA* and no revisits (4 ways)
     assert {"avoid_revisits": True, "revisit_memory": "stood"} in greedy
     assert {"lrta": True} in greedy and not any("lrta" in o for m, o in jobs if m == "dijkstra")
     assert {"avoid_revisits": True} in greedy and not any("avoid_revisits" in o for m, o in jobs if m == "dijkstra")

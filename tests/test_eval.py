@@ -244,6 +244,12 @@ def test_avoiding_revisits_prefers_the_least_visited_neighbour():
     for node in (0, 0, 0, 1, 0):
         q.next(node)
     assert q.visits == {0: 2, 1: 1}
+    # revisit_release: within 2 edge lengths of the goal (in the latents) the memory is set aside
+    for release, expect in ((0.0, 17), (2.0, 23)):
+        q = GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory="stood", revisit_release=release)
+        q.begin(24)
+        q.visits = {23: 5}  # next to the goal, visited often: the memory sends the walk to 17, the release to 23
+        assert q.next(22) == expect, release
     with pytest.raises(PlannerError, match="revisit_memory"):
         GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory="both")
 
