@@ -67,11 +67,13 @@ def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
     import sim
     # the settings tables are named by their task (servo_follow.md is bench/servo_follow.py's, tested there)
     # leaderboard/dev/lrta: the LRTA* check on graph runs of its own (`--out leaderboard/dev/lrta`), and
-    # leaderboard/dev/revisits the --avoid-revisits check (`--out leaderboard/dev/revisits`)
+    # leaderboard/dev/revisits the --avoid-revisits check (`--out leaderboard/dev/revisits`), and
+    # leaderboard/dev/revisit_rules its refinements on runs retrained on another machine
     dev = ROOT / "leaderboard" / "dev"
-    tables = sorted(p for d in (dev, dev / "lrta", dev / "revisits") for p in d.glob("*.md") if p.stem in sim.task_ids())
+    tables = sorted(p for d in (dev, dev / "lrta", dev / "revisits", dev / "revisit_rules") for p in d.glob("*.md")
+                    if p.stem in sim.task_ids())
     assert tables, "no committed dev table"
-    assert {"lrta", "revisits"} <= {p.parent.name for p in tables}
+    assert {"lrta", "revisits", "revisit_rules"} <= {p.parent.name for p in tables}
     for md in tables:
         text, rows = knobs.table(md.stem, n_boot=2000, out=md.parent)
         assert text == md.read_text(), f"{md} differs from its rebuild: python bench/dev_knobs.py --task {md.stem} --table-only"
