@@ -49,7 +49,7 @@ KNOBS: dict[str, tuple[tuple, tuple[str, ...] | None]] = {
     # avoid_revisits counting only the nodes the agent stood on (settings() turns avoid_revisits on with it)
     "revisit_memory": (("stood", "entered"), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                     "crl/greedy", "hilp/greedy", "qrl/greedy")),
-    # the memory set aside near the goal (with the 'stood' memory; settings() turns both on)
+    # the memory set aside near the goal (settings() turns avoid_revisits on with it; the chain memory)
     "revisit_release": ((2.0,), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                  "crl/greedy", "hilp/greedy", "qrl/greedy")),
 }
@@ -101,7 +101,7 @@ def settings(method: str, knob: str, value) -> dict:
     if knob == "revisit_memory":  # a refinement of avoid_revisits: on with it
         return {"avoid_revisits": True, "revisit_memory": value}
     if knob == "revisit_release":
-        return {"avoid_revisits": True, "revisit_memory": "stood", "revisit_release": value}
+        return {"avoid_revisits": True, "revisit_release": value}
     return {knob: value}
 
 

@@ -159,6 +159,8 @@ class GreedyPlanner(Planner):
             raise PlannerError(f"revisit_memory must be 'chain', 'stood' or 'entered', got {revisit_memory!r}")
         self.revisit_memory = revisit_memory
         self.last_stood: int | None = None  # revisit_memory 'entered': the node of the last decision
+        if not np.isfinite(revisit_release) or revisit_release < 0:
+            raise PlannerError(f"revisit_release must be a finite number of edge lengths ≥ 0, got {revisit_release!r}")
         self.revisit_release = float(revisit_release) if self.avoid_revisits else 0.0
         self.released = False  # this decision: within revisit_release of the goal, memory set aside
         self.hop = median_edge_distance(graph, self.z, self.distance) if (self.lrta or self.revisit_release) else 0.0
@@ -432,7 +434,7 @@ def make_planner(name: str, models=None, oracle_graph: GraphView | None = None, 
         return GreedyPlanner(models.graph, representation.node_latents, label, lookahead,
                              distance=representation.planning_distance(), lrta=lrta,
                              avoid_revisits=avoid_revisits, revisit_memory=revisit_memory,
-                          revisit_release=revisit_release, **sep)
+                             revisit_release=revisit_release, **sep)
     if not representation.straight_lines:
         raise PlannerError(f"representation {representation.name!r} says straight lines in its latent space mean "
                            "nothing (straight_lines = False): the interp planner does not apply")

@@ -250,6 +250,8 @@ def test_avoiding_revisits_prefers_the_least_visited_neighbour():
         q.begin(24)
         q.visits = {23: 5}  # next to the goal, visited often: the memory sends the walk to 17, the release to 23
         assert q.next(22) == expect, release
+    with pytest.raises(PlannerError, match="revisit_release"):
+        GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_release=-1.0)
     with pytest.raises(PlannerError, match="revisit_memory"):
         GreedyPlanner(g, z, "plan2vec-greedy", avoid_revisits=True, revisit_memory="both")
 
