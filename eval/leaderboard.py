@@ -111,6 +111,9 @@ class LeaderboardConfig:
     avoid_revisits: bool | None = None
     """--run: greedy planners avoid revisits in every job (eval/closed_loop.py --avoid-revisits); default: the
     closed loop's default. It changes only the greedy planners' records (their planner settings)"""
+    revisit_release: float | None = None
+    """--run: with avoid_revisits, the greedy planners' memory is set aside within this many edge lengths of
+    the goal in every job (eval/closed_loop.py --revisit-release); default: the closed loop's default"""
     cleanup: bool = False
     """--run: after each default job, evaluate its methods again after the graph clean-up (eval/cleanup.py:
     each method practises on the clean-up episodes and the edges it got stuck on are removed; the trained
@@ -523,7 +526,8 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
                               data=root / "data" / f"{learn}-n{frames}-s{seed}", collect_missing=True,
                               servos=tuple(servos), references=("oracle--oracle",) if not tag else (),
                               episodes=cfg.episodes, results=run_results(cfg), gifs=0 if tag else 2,
-                              **({} if cfg.avoid_revisits is None else {"avoid_revisits": cfg.avoid_revisits}),
+                              **{k: getattr(cfg, k) for k in ("avoid_revisits", "revisit_release")
+                                 if getattr(cfg, k) is not None},
                               **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
                               inverse_model=root / "runs" / learn / f"main-n{frames}-s{seed}" / "inverse_model.pt",

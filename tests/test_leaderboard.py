@@ -228,13 +228,14 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
     assert [(c.cleanup, c.cleanup_failures, c.run.name, c.servos) for c in seen] == [
         (False, 2, "main-n20000-s0", ("learned", "oracle")), (True, 3, "main-n20000-s0", ("learned",))]
     from eval.closed_loop import ClosedLoopConfig
-    default = ClosedLoopConfig().avoid_revisits
-    assert {c.avoid_revisits for c in seen} == {default}  # the closed loop's default
-    # --avoid-revisits reaches every pass of the job (the escape-off one too)
+    default, release = ClosedLoopConfig().avoid_revisits, ClosedLoopConfig().revisit_release
+    assert {(c.avoid_revisits, c.revisit_release) for c in seen} == {(default, release)}  # the closed loop's
+    # --avoid-revisits and --revisit-release reach every pass of the job (the escape-off one too)
     seen.clear()
     lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-cmaze",), seeds=(0,), ablations=False,
-                                     avoid_revisits=not default, root=tmp_path))
-    assert [(c.escape, c.avoid_revisits) for c in seen] == [(True, not default), (False, not default)]
+                                     avoid_revisits=not default, revisit_release=release + 1.5, root=tmp_path))
+    assert [(c.escape, c.avoid_revisits, c.revisit_release) for c in seen] == [
+        (True, not default, release + 1.5), (False, not default, release + 1.5)]
 
 
 def test_the_default_grid_runs_every_task_at_its_own_data_size(tmp_path, monkeypatch, capsys):
