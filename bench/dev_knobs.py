@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from collect.atomic import write_text as atomic_write_text  # noqa: E402
 from eval.closed_loop import AGENT_FIELDS, ClosedLoopConfig  # noqa: E402
-from eval.jobs import with_legacy  # noqa: E402
+from eval.jobs import PLANNER_OPTIONAL, earlier_default_label, setting_diffs  # noqa: E402
 from eval.common import compact_records, read_jsonl, write_jsonl_gz  # noqa: E402
 from eval.scoring import bootstrap_ci, episode_metric  # noqa: E402
 
@@ -49,8 +49,9 @@ KNOBS: dict[str, tuple[tuple, tuple[str, ...] | None]] = {
     # avoid_revisits counting only the nodes the agent stood on (settings() turns avoid_revisits on with it)
     "revisit_memory": (("stood", "entered"), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                     "crl/greedy", "hilp/greedy", "qrl/greedy")),
-    # the memory set aside near the goal (settings() turns avoid_revisits on with it; the chain memory)
-    "revisit_release": ((2.0,), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
+    # the memory set aside near the goal (settings() turns avoid_revisits on with it; the chain memory);
+    # the default is 2 edge lengths, 0 never sets it aside
+    "revisit_release": ((0.0, 1.0, 4.0), ("plan2vec/greedy", "local-metric/greedy", "gt-greedy", "vae/greedy",
                                  "crl/greedy", "hilp/greedy", "qrl/greedy")),
 }
 METHODS = ("plan2vec/greedy", "dijkstra")
@@ -161,11 +162,26 @@ def setting_label(rec: dict) -> str:
     if agent.get("cleanup"):
         diff["cleanup_failures"] = agent.get("cleanup_failures")
     ident_planner = (rec.get("identity") or {}).get("planner") or {}
-    planner = with_legacy(ident_planner.get("name"), ident_planner.get("settings"))
-    diff.update({k: v for k, v in planner.items() if v != getattr(DEFAULTS, k)})
-    # a representation's non-default config fields (the ablation label's 'field=value' parts)
-    diff.update(dict(part.split("=", 1) for part in str(rec.get("ablation", "")).split("-") if "=" in part))
+    # records made before the revisit settings were the planner's carry them in their agent settings
+    older = {k: agent[k] for k in PLANNER_OPTIONAL.get(ident_planner.get("name"), ()) if k in agent}
+    diff.update(setting_diffs({}, older | dict(ident_planner.get("settings") or {}), ident_planner.get("name")))
+    # a representation's non-default config fields and the agent's (the ablation label's 'field=value'
+    # parts), but not the planner's optional settings: the label says how they differed from the defaults
+    # of its time, read from the planner above instead
+    optional = {k for ks in PLANNER_OPTIONAL.values() for k in ks}
+    diff.update({k: v for k, v in (part.split("=", 1) for part in str(rec.get("ablation", "")).split("-") if "=" in part)
+                 if k not in optional})
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "default"
+
+
+def reference(method: str, labels) -> str | None:
+    """The setting a method's rows are paired with: 'default', or where the method has no default row (its
+    records predate the current default of the greedy walk) its row of the earlier default
+    (eval.jobs.earlier_default_label), else None."""
+    if "default" in labels:
+        return "default"
+    earlier = earlier_default_label(method.rpartition("/")[2] or method)
+    return earlier if earlier in labels else None
 
 
 def copy_records(results: Path, task: str, out: Path = OUT) -> None:
@@ -185,8 +201,10 @@ def table(task: str, n_boot: int = 2000, out: Path = OUT) -> tuple[str, list[dic
         r0 = recs[0]
         groups.setdefault((r0["method"], setting_label(r0)), {})[int(r0["seed"])] = {r["episode"]: r for r in recs}
     rows = []
-    for (method, label), by_seed in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "default", kv[0][1])):
-        base = groups.get((method, "default"), {})
+    refs = {m: reference(m, {lab for m2, lab in groups if m2 == m}) for m, _ in groups}
+    for (method, label), by_seed in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != refs[kv[0][0]],
+                                                                          kv[0][1])):
+        base = groups.get((method, refs[method]), {})
         seeds = sorted(by_seed)
         row = {"method": method, "setting": label, "seeds": seeds,
                "episodes": sorted({len(v) for v in by_seed.values()})}
@@ -195,7 +213,7 @@ def table(task: str, n_boot: int = 2000, out: Path = OUT) -> tuple[str, list[dic
             mean, lo, hi = bootstrap_ci(g, n_boot=n_boot)
             row[m] = {"mean": mean, "lo": lo, "hi": hi}
         shared = [s for s in seeds if s in base]
-        if label != "default" and shared:
+        if label != refs[method] and shared:
             d = [{e: episode_metric(r, "success") - episode_metric(base[s][e], "success")
                   for e, r in by_seed[s].items() if e in base[s]} for s in shared]
             mean, lo, hi = bootstrap_ci(d, n_boot=n_boot)
@@ -205,6 +223,8 @@ def table(task: str, n_boot: int = 2000, out: Path = OUT) -> tuple[str, list[dic
             row["cleanup"] = {k: float(np.mean([c[k] for c in cl if c.get(k) is not None]))
                               for k in ("edges_removed", "wall_crossing_before", "wall_crossing_after")
                               if any(c.get(k) is not None for c in cl)}
+        if refs[method] not in (None, "default"):
+            row["reference"] = refs[method]
         rows.append(row)
 
     def pct(v):
@@ -223,7 +243,11 @@ def table(task: str, n_boot: int = 2000, out: Path = OUT) -> tuple[str, list[dic
              f"{rel}/records/{task} -->", "",
              f"### {task}: closed-loop settings on the dev episodes (learned servo)", "",
              "One setting changed at a time from the defaults; success and SPL in %, mean [95 % hierarchical "
-             "bootstrap interval]; Δ = paired difference from the default over the same (seed, episode) cells.", "",
+             "bootstrap interval]; Δ = paired difference from the default over the same (seed, episode) cells" + (
+                 "; a method without a default row (its records predate the current default of the greedy walk) "
+                 "is paired with its row of the earlier default instead, " +
+                 ", ".join(sorted({f"`{r['reference']}`" for r in rows if r.get("reference")})) if
+                 any(r.get("reference") for r in rows) else "") + ".", "",
              "| method | setting | success % | SPL % | Δ success vs default | seeds | clean-up: edges removed, wall-crossing before → after |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -74,6 +74,10 @@ def load_results(results: Path) -> dict[tuple, dict[int, list[dict]]]:
     return rows
 
 
+def _planner(by_seed: dict[int, list[dict]]) -> str | None:
+    return next(iter(by_seed.values()))[0].get("planner")
+
+
 def servo_pairs(rec: dict) -> int | None:
     """k_max of the training pairs of a learned-servo record's inverse model. Records written before the
     field carry the default of their time: 4 for the point mass, 1 for the rope's pick-and-place model."""
@@ -159,35 +163,51 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
     Only rows of one protocol, episode set (test), servo and default settings are paired, on the seeds
     both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
     bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
+    from eval.jobs import earlier_default_label
     by_key = by_key or load_results(results)
     want = tuple(pairs) if pairs is not None else tuple((a_method, b) for b in others)
-    # a method with several rows (other representation configs) is compared row by row, never pooled
+    # a method with several rows (other representation configs) is compared row by row, never pooled; a
+    # greedy planner's rows of its earlier default walk (eval.jobs.earlier_default_label) pair only with
+    # rows of that walk ("earlier"), the current default's with the current ones; a planner without that
+    # setting is the same under both
     groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
     for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
         task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames, pairs = key
         if tier is not None and tier_of(task) != tier:
             continue
-        if sv == servo and abl == "default" and ep_set == "test":  # only rows of one servo version pair
-            groups[(task, proto, fp, frames, pairs)][method].append((str(cfg_hash), by_seed))
+        if sv != servo or ep_set != "test":
+            continue
+        earlier = earlier_default_label(next(iter(by_seed.values()))[0].get("planner"))
+        rules = (("current", "earlier") if earlier is None else ("current",)) if abl == "default" else \
+            (("earlier",) if earlier is not None and abl == earlier else ())
+        for rule in rules:  # only rows of one servo version pair
+            groups[(task, proto, fp, frames, pairs, rule)][method].append((str(cfg_hash), by_seed))
     versions = defaultdict(set)  # (task, frames): the servo versions of its rows
-    for task, _, _, frames, k in groups:
+    for task, _, _, frames, k, _ in groups:
         versions[(task, frames)].add(k)
     out = []
     todo = [(g, a, ca, A, b, cb, B) for g, methods in sorted(groups.items(), key=lambda kv: str(kv[0]))
             for a in dict.fromkeys(a for a, _ in want) for ca, A in methods.get(a, [])
-            for b in (b for a2, b in want if a2 == a) for cb, B in methods.get(b, [])]
-    for (task, proto, fp, frames, k), a_method, ca, A, b, cb, B in todo:
-        several_a = len(groups[(task, proto, fp, frames, k)][a_method]) > 1
-        several_b = len(groups[(task, proto, fp, frames, k)][b]) > 1
+            for b in (b for a2, b in want if a2 == a) for cb, B in methods.get(b, [])
+            if g[-1] == "current" or earlier_default_label(_planner(A)) or earlier_default_label(_planner(B))]
+    for (task, proto, fp, frames, k, rule), a_method, ca, A, b, cb, B in todo:
+        several_a = len(groups[(task, proto, fp, frames, k, rule)][a_method]) > 1
+        several_b = len(groups[(task, proto, fp, frames, k, rule)][b]) > 1
         seeds = sorted(set(A) & set(B))
         if not seeds:
             continue
         tag = f" (servo pairs k ≤ {k})" if len(versions[(task, frames)]) > 1 and k is not None else ""
-        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else "") + tag,
-               "b": b + (f" (config {cb[:8]})" if several_b else ""), "servo": servo, "seeds": seeds,
+        # the earlier walk's tag goes on the greedy side (on a where both are: the summary finds b by name)
+        walk = " (memoryless walk)" if rule == "earlier" else ""
+        a_walk = walk if earlier_default_label(_planner(A)) else ""
+        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else "") + tag + a_walk,
+               "b": b + (f" (config {cb[:8]})" if several_b else "") + ("" if a_walk else walk),
+               "servo": servo, "seeds": seeds,
                "protocol_hash": proto, "data_frames": frames}
         if tag:  # only where a task holds rows of two servo versions (the others' JSON stays as it was)
             row["servo_pairs_k_max"] = k
+        if walk:  # only for the earlier walk's pairs (the current ones' JSON stays as it was)
+            row["revisits"] = "earlier"
         for m in ("success", "spl"):
             diffs = []
             for sd in seeds:

@@ -81,13 +81,15 @@ class ClosedLoopConfig:
     the episode. A memoryless greedy walk oscillates in a local minimum of V until the budget ends; this
     one fills the minimum and walks out (on a finite graph it reaches a reachable goal). In the protocol
     (and a row's label) only when on"""
-    avoid_revisits: bool = False
+    avoid_revisits: bool = True
     """greedy planners step to the neighbour this episode has stood on or chained through least often, and
     among those to the one with the smallest V. While a node has an unvisited neighbour that is the rule of
     φ's graph-planning score (`plan2vec.planning_game.graph_planning_success`, whose headline number avoids
     revisits); in a dead end it backs out along the least-visited nodes instead of oscillating. A memoryless
-    greedy walk returns into a local minimum of V at every decision; this one leaves it. A greedy result's
-    planner settings carry it only when on (a record without it is the memoryless walk)"""
+    greedy walk (--no-avoid-revisits) returns into a local minimum of V at every decision; this one leaves
+    it. Chosen on the dev episodes of every task with --revisit-release 2 (docs/EVAL.md, "Settings"). A greedy
+    result's planner settings carry it only when on (a record without it is the memoryless walk: the
+    earlier default, an ablation row)"""
     revisit_memory: Literal["chain", "stood", "entered"] = "chain"
     """with avoid_revisits, what counts as a visit: 'chain' — the node the agent stood on and every node
     its decision chained through (planned, whether or not the servo got there); 'stood' — only the node
@@ -95,7 +97,7 @@ class ClosedLoopConfig:
     'entered' — as 'stood', but a node counts once per entry: decisions that find the agent still on the
     node it stood on at the last one (the servo did not move it off) add nothing. In a greedy result's
     planner settings only when avoid_revisits is on and this is not 'chain'"""
-    revisit_release: float = 0.0
+    revisit_release: float = 2.0
     """with avoid_revisits, the memory is set aside at a decision whose current node is within this many
     median graph-edge lengths of the goal in the representation's own distance (plain greedy on V there:
     near the goal the minimum of V is the goal, and an imprecise servo needs repeated tries at it); 0:

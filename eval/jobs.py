@@ -134,6 +134,11 @@ def planner_settings(cfg: ClosedLoopConfig, planner: str) -> dict:
     return out
 
 
+def default_planner_settings(planner: str) -> dict:
+    """The planner settings a result of `planner` records under the closed loop's defaults."""
+    return planner_settings(ClosedLoopConfig(), planner)
+
+
 def protocol(cfg: ClosedLoopConfig, env, es) -> dict:
     """Everything besides the method that changes a score: success threshold, step budgets (the episode
     set), scoring version, path cost, stuck-escape and waypoint settings, localisation."""
@@ -210,8 +215,21 @@ def setting_diffs(agent: dict, planner_settings: dict | None = None, planner: st
     defaults = ClosedLoopConfig()
     diff = {k: v for k, v in (agent or {}).items()
             if k not in ("escape", "cleanup") and hasattr(defaults, k) and v != getattr(defaults, k)}
-    diff.update({k: v for k, v in with_legacy(planner, planner_settings).items() if hasattr(defaults, k) and v != getattr(defaults, k)})
+    settings = with_legacy(planner, planner_settings)
+    # a setting that needs another one on says nothing while that one is off (a memoryless walk's release)
+    diff.update({k: v for k, v in settings.items() if hasattr(defaults, k) and v != getattr(defaults, k)
+                 and (k not in REQUIRES or settings.get(REQUIRES[k], True))})
     return diff
+
+
+def earlier_default_label(planner: str) -> str | None:
+    """The ablation label a result of `planner` made before its optional settings' current defaults gets
+    (it lacks them, so it reads as LEGACY: 'avoid_revisits=False' for the greedy planners' memoryless
+    walk); None for a planner without optional settings or when LEGACY is still the default."""
+    if planner not in PLANNER_OPTIONAL:
+        return None
+    label = settings_label("default", {}, {}, planner)
+    return None if label == "default" else label
 
 
 def settings_label(label: str, agent: dict, planner_settings: dict | None = None, planner: str | None = None) -> str:

@@ -28,10 +28,12 @@ def _recs(method, seed, success, **agent):
 def test_one_knob_at_a_time_and_the_defaults_once(knobs):
     jobs = knobs.jobs(knobs.KnobsConfig(methods=("plan2vec/greedy", "dijkstra")))
     greedy = [o for m, o in jobs if m == "plan2vec/greedy"]
-    assert len(greedy) == 19 and len(jobs) == 34  # dijkstra also tries hops; greedy also LRTA* and no revisits (4 ways)
+    # dijkstra also tries hops; greedy also LRTA*, the memoryless walk and the revisit refinements (6 ways)
+    assert len(greedy) == 21 and len(jobs) == 36
     assert {"avoid_revisits": True, "revisit_memory": "stood"} in greedy
+    assert {"avoid_revisits": True, "revisit_release": 0.0} in greedy  # the default sets the memory aside at 2
     assert {"lrta": True} in greedy and not any("lrta" in o for m, o in jobs if m == "dijkstra")
-    assert {"avoid_revisits": True} in greedy and not any("avoid_revisits" in o for m, o in jobs if m == "dijkstra")
+    assert {"avoid_revisits": False} in greedy and not any("avoid_revisits" in o for m, o in jobs if m == "dijkstra")
     assert sum(1 for o in greedy if all(getattr(knobs.DEFAULTS, k) == v for k, v in o.items())) == 1
     assert not any("dijkstra_weight" in o or "interp_step" in o for o in greedy)
     assert {"cleanup": True, "cleanup_failures": 1} in greedy
@@ -77,4 +79,35 @@ def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
     for md in tables:
         text, rows = knobs.table(md.stem, n_boot=2000, out=md.parent)
         assert text == md.read_text(), f"{md} differs from its rebuild: python bench/dev_knobs.py --task {md.stem} --table-only"
-        assert any(r["setting"] == "default" for r in rows)
+        # every row with a Δ is paired with its method's default row, or its row of the earlier default walk
+        assert any(r["setting"] == "default" for r in rows) or all(r.get("reference") for r in rows)
+        for r in rows:
+            if r.get("delta_success"):
+                ref = r.get("reference", "default")
+                assert any(q["method"] == r["method"] and q["setting"] == ref for q in rows)
+
+
+def test_a_greedy_method_without_a_default_row_pairs_with_its_earlier_walk(knobs, tmp_path):
+    def greedy(success, settings, **agent):
+        return [r | {"identity": {"planner": {"name": "greedy", "settings": settings}}}
+                for r in _recs("plan2vec/greedy", 0, success, **agent)]
+    where = tmp_path / "records" / "pointmass-cmaze"
+    # records of the memoryless walk only (made before it stopped being the default)
+    write_jsonl_gz(where / "a.jsonl.gz", compact_records(greedy([1, 0] * 5, {})))
+    write_jsonl_gz(where / "b.jsonl.gz", compact_records(greedy([0] * 10, {}, escape=False)))
+    md, rows = knobs.table("pointmass-cmaze", n_boot=200, out=tmp_path)
+    by = {r["setting"]: r for r in rows}
+    assert set(by) == {"avoid_revisits=False", "avoid_revisits=False, escape=False"}
+    assert by["avoid_revisits=False, escape=False"]["delta_success"]["mean"] == pytest.approx(-0.5)
+    assert by["avoid_revisits=False, escape=False"]["reference"] == "avoid_revisits=False"
+    assert "paired with its row of the earlier default instead, `avoid_revisits=False`" in md
+    # with a row of the current default walk, every other row pairs with it
+    default = {"avoid_revisits": True, "revisit_release": ClosedLoopConfig().revisit_release}
+    write_jsonl_gz(where / "c.jsonl.gz", compact_records(greedy([1] * 10, default)))
+    write_jsonl_gz(where / "d.jsonl.gz", compact_records(greedy([1] * 10, {"avoid_revisits": True})))
+    md, rows = knobs.table("pointmass-cmaze", n_boot=200, out=tmp_path)
+    by = {r["setting"]: r for r in rows}
+    assert set(by) == {"default", "avoid_revisits=False", "avoid_revisits=False, escape=False", "revisit_release=0.0"}
+    assert by["avoid_revisits=False"]["delta_success"]["mean"] == pytest.approx(-0.5)
+    assert by["avoid_revisits=False, escape=False"]["delta_success"]["mean"] == pytest.approx(-1.0)
+    assert not any(r.get("reference") for r in rows) and "earlier default" not in md

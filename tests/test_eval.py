@@ -729,25 +729,34 @@ def test_lrta_is_in_the_protocol_and_the_label_only_when_on():
 
 
 
-def test_avoid_revisits_is_a_greedy_planner_setting_recorded_only_when_on(monkeypatch):
+def test_avoid_revisits_is_a_greedy_planner_setting_recorded_only_when_on():
     import eval.jobs as jobs
     from eval.config import ClosedLoopConfig
-    off, on = ClosedLoopConfig(), ClosedLoopConfig(avoid_revisits=True)
-    assert jobs.agent_settings(on) == jobs.agent_settings(off)  # not the protocol: dijkstra's rows keep their hash
-    assert jobs.planner_settings(off, "greedy") == {}  # the greedy results made before the option keep theirs
-    assert jobs.planner_settings(on, "greedy") == {"avoid_revisits": True} == jobs.planner_settings(on, "gt-greedy")
-    assert jobs.planner_settings(on, "dijkstra") == {"dijkstra_weight": "metric"}
-    # its refinement is recorded only while it is on and not the legacy 'chain'
-    stood = ClosedLoopConfig(avoid_revisits=True, revisit_memory="stood")
-    assert jobs.planner_settings(stood, "greedy") == {"avoid_revisits": True, "revisit_memory": "stood"}
-    assert jobs.planner_settings(ClosedLoopConfig(revisit_memory="stood"), "greedy") == {}
-    assert jobs.setting_diffs({}, {"avoid_revisits": True, "revisit_memory": "stood"}, "greedy") == {
-        "avoid_revisits": True, "revisit_memory": "stood"}
-    assert jobs.settings_label("default", jobs.agent_settings(on), {"avoid_revisits": True}, "greedy") == "avoid_revisits=True"
-    # with the option the default, a greedy record without the field is the legacy walk: an ablation row
-    monkeypatch.setattr(jobs, "ClosedLoopConfig", lambda: on)
+    default = ClosedLoopConfig()
+    assert default.avoid_revisits and default.revisit_release == 2.0 and default.revisit_memory == "chain"
+    off, chain = ClosedLoopConfig(avoid_revisits=False), ClosedLoopConfig(revisit_release=0.0)
+    assert jobs.agent_settings(default) == jobs.agent_settings(off)  # not the protocol: dijkstra's rows keep their hash
+    # the memoryless walk records nothing: the greedy results made before the option read as it (LEGACY)
+    assert jobs.planner_settings(off, "greedy") == {} == jobs.planner_settings(ClosedLoopConfig(avoid_revisits=False,
+                                                                                                revisit_memory="stood"), "greedy")
+    assert jobs.planner_settings(default, "greedy") == {"avoid_revisits": True, "revisit_release": 2.0} \
+        == jobs.planner_settings(default, "gt-greedy") == jobs.default_planner_settings("greedy")
+    assert jobs.planner_settings(chain, "greedy") == {"avoid_revisits": True}
+    assert jobs.planner_settings(default, "dijkstra") == {"dijkstra_weight": "metric"}
+    # a refinement is recorded only while it is on and not its legacy value ('chain', 0)
+    stood = ClosedLoopConfig(revisit_memory="stood")
+    assert jobs.planner_settings(stood, "greedy") == {"avoid_revisits": True, "revisit_memory": "stood",
+                                                      "revisit_release": 2.0}
+    # labels: the default walk is 'default'; the memoryless one (a record without the field, made before
+    # it was the default, or with --no-avoid-revisits) is the ablation row 'avoid_revisits=False', its
+    # release unsaid (it needs the memory on)
+    assert jobs.setting_diffs({}, jobs.planner_settings(default, "greedy"), "greedy") == {}
     assert jobs.setting_diffs({}, {}, "greedy") == {"avoid_revisits": False}
-    assert jobs.setting_diffs({}, {"avoid_revisits": True}, "greedy") == {}
+    assert jobs.setting_diffs({}, {"avoid_revisits": True}, "greedy") == {"revisit_release": 0.0}
+    assert jobs.setting_diffs({}, {"avoid_revisits": True, "revisit_memory": "stood"}, "greedy") == {
+        "revisit_memory": "stood", "revisit_release": 0.0}
+    assert jobs.settings_label("default", jobs.agent_settings(off), {}, "greedy") == "avoid_revisits=False"
+    assert jobs.earlier_default_label("gt-greedy") == "avoid_revisits=False"
     assert jobs.setting_diffs({}, {"dijkstra_weight": "metric"}, "dijkstra") == {}  # other planners unaffected
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from eval.common import write_jsonl
+from eval.jobs import default_planner_settings
 from eval import leaderboard as lb
 from eval.leaderboard import NoRecords, build, load_results
 
@@ -23,7 +24,7 @@ def _records(task, method, servo, seed, success, rng, frames=20000, ablation="de
     rep, _, planner = method.rpartition("/")
     ident = {"task": task, "method": method, "servo": {"name": servo, "model_sha": "m"},
              "representation": {"name": rep, "config_hash": config_hash, "files_hash": f"f{seed}"} if rep else None,
-             "planner": {"name": planner, "settings": {}}, "protocol_hash": protocol_hash, "seed": seed,
+             "planner": {"name": planner, "settings": default_planner_settings(planner)}, "protocol_hash": protocol_hash, "seed": seed,
              "ablation": ablation}
     key = f"{abs(hash(json.dumps(ident, sort_keys=True))):x}"
     out = []
@@ -510,3 +511,53 @@ def test_a_re_run_with_the_current_servo_is_its_own_row_and_pairs_only_with_its_
     verdicts = {b: c[0] for b, c in tier.verdicts}
     assert verdicts["hilp/greedy"].stale and verdicts["hilp/greedy"].text.startswith("+25 [")
     assert not verdicts["local-metric/greedy"].stale
+
+
+def test_a_greedy_row_of_the_earlier_walk_is_an_ablation_the_summary_shows_marked_until_a_re_run(tmp_path):
+    """After the greedy planners' default changed (memoryless → avoiding revisits), a record without the
+    setting is the ablation row `avoid_revisits=False`; the summary shows it, marked, only where the current
+    walk has not run, and a verdict pairs rows of one walk (dijkstra, without the setting, pairs with both)."""
+    from eval import summary
+    from eval.jobs import earlier_default_label
+    from eval.leaderboard import aggregate, comparisons
+    rng = np.random.default_rng(0)
+    memoryless = lambda recs: [{**r, "identity": {**r["identity"], "planner": {"name": "greedy", "settings": {}}}}
+                               for r in recs]
+    d = tmp_path / "pointmass-cmaze"
+    for seed in (0, 1):
+        write_jsonl(d / f"p2v-old{seed}.jsonl", memoryless(_records("pointmass-cmaze", "plan2vec/greedy", "learned",
+                                                                    seed, [True] * 15 + [False] * 5, rng)))
+        write_jsonl(d / f"hilp-old{seed}.jsonl", memoryless(_records("pointmass-cmaze", "hilp/greedy", "learned", seed,
+                                                                     [True] * 10 + [False] * 10, rng)))
+        write_jsonl(d / f"dij{seed}.jsonl", _records("pointmass-cmaze", "dijkstra", "learned", seed, [True] * 20, rng))
+    rows = aggregate(tmp_path, n_boot=200)
+    assert {(r["method"], r["ablation"]) for r in rows} == {
+        ("plan2vec/greedy", "avoid_revisits=False"), ("hilp/greedy", "avoid_revisits=False"), ("dijkstra", "default")}
+    assert earlier_default_label("greedy") == "avoid_revisits=False" and earlier_default_label("dijkstra") is None
+    comps = comparisons(tmp_path, n_boot=200)
+    got = {(c["a"], c["b"]): (c["success"]["mean"], c.get("revisits")) for c in comps}
+    assert got == {("plan2vec/greedy (memoryless walk)", "hilp/greedy"): (25.0, "earlier"),
+                   ("plan2vec/greedy (memoryless walk)", "dijkstra"): (-25.0, "earlier")}
+    (tier,) = summary.tiers(rows, comps)
+    cells = dict(tier.rows)
+    assert cells["plan2vec/greedy"][0].earlier and cells["plan2vec/greedy"][0].text.startswith("75 [") and cells["plan2vec/greedy"][0].text.endswith(summary.EARLIER)
+    assert not cells["dijkstra"][0].earlier
+    verdicts = {b: c[0] for b, c in tier.verdicts}
+    assert verdicts["hilp/greedy"].earlier and verdicts["hilp/greedy"].text.startswith("+25 [")
+    assert summary.EARLIER in summary.markdown(rows, comps, {"results": "r"})
+    # a re-run of plan2vec/greedy under the current default: the summary shows it, unmarked; its verdicts pair
+    # it with dijkstra only (hilp/greedy has no row of the current walk), and the earlier pairs stay beside
+    for seed in (0, 1):
+        write_jsonl(d / f"p2v-new{seed}.jsonl", _records("pointmass-cmaze", "plan2vec/greedy", "learned", seed,
+                                                         [True] * 20, rng))
+    rows = aggregate(tmp_path, n_boot=200)
+    comps = comparisons(tmp_path, n_boot=200)
+    got = {(c["a"], c["b"]): c["success"]["mean"] for c in comps}
+    assert got[("plan2vec/greedy", "dijkstra")] == 0.0 and ("plan2vec/greedy", "hilp/greedy") not in got
+    assert got[("plan2vec/greedy (memoryless walk)", "hilp/greedy")] == 25.0
+    (tier,) = summary.tiers(rows, comps)
+    cells = dict(tier.rows)
+    assert cells["plan2vec/greedy"][0].text == "100 [100, 100]" and not cells["plan2vec/greedy"][0].earlier
+    assert cells["hilp/greedy"][0].earlier
+    verdicts = {b: c[0] for b, c in tier.verdicts}
+    assert not verdicts["dijkstra"].earlier and verdicts["hilp/greedy"].earlier

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from eval.common import write_jsonl
+from eval.jobs import default_planner_settings
 from eval.leaderboard import build
 from eval.tables import fmt_ci
 from eval import webpage
@@ -39,7 +40,7 @@ def _records(task, method, servo, seed, outcomes, ablation="default"):
     rep, _, planner = method.rpartition("/")
     ident = {"task": task, "method": method, "servo": {"name": servo, "model_sha": "m"},
              "representation": {"name": rep, "config_hash": "c1", "files_hash": f"f{seed}"} if rep else None,
-             "planner": {"name": planner, "settings": {}}, "protocol_hash": "p1", "seed": seed, "ablation": ablation}
+             "planner": {"name": planner, "settings": default_planner_settings(planner)}, "protocol_hash": "p1", "seed": seed, "ablation": ablation}
     key = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
     out = []
     for i, o in enumerate(outcomes):
