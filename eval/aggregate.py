@@ -177,7 +177,7 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
             continue
         if sv != servo or ep_set != "test":
             continue
-        earlier = earlier_default_label(next(iter(by_seed.values()))[0].get("planner"))
+        earlier = earlier_default_label(_planner(by_seed))
         rules = (("current", "earlier") if earlier is None else ("current",)) if abl == "default" else \
             (("earlier",) if earlier is not None and abl == earlier else ())
         for rule in rules:  # only rows of one servo version pair

@@ -163,7 +163,8 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
     return out
 
 
-def _any_earlier(ts: list[Tier]) -> bool:
+def any_earlier(ts: list[Tier]) -> bool:
+    """Whether a cell shows the greedy walk of the earlier default (the legend then explains `EARLIER`)."""
     return any(c is not None and c.earlier for t in ts for _, cells in t.rows + t.yardsticks + t.verdicts
                for c in cells)
 
@@ -200,7 +201,7 @@ def markdown(rows: list[dict], comps: list[dict], meta: dict) -> str:
            "(a re-run is due; docs/EVAL.md, 'Inverse model'). " + (
                f"{EARLIER}: a greedy planner's earlier default walk, memoryless (`avoid_revisits=False`), where the "
                "current one, which avoids revisits, has not run yet (a re-run is due; docs/EVAL.md, 'Settings'); "
-               "its verdicts pair it with rows of the same walk. " if _any_earlier(ts) else "") +
+               "its verdicts pair it with rows of the same walk. " if any_earlier(ts) else "") +
            "Every row, both servos and the ablations: "
            "[leaderboard.md](leaderboard.md); the paired differences in full: [comparisons.md](comparisons.md).", ""]
     for t in ts:
@@ -249,7 +250,7 @@ def readme_block(rows: list[dict], comps: list[dict]) -> str:
     out += ["", "Test episodes, learned servo, default settings, mean over seeds; **bold**: the best row that learns "
             f"from the images, per column; {STALE}: its servo is due for a re-run" + (
                 f"; {EARLIER}: the greedy walk of the earlier default (memoryless), due for a re-run"
-                if _any_earlier(ts) else "") + ". Intervals, seeds and the paired "
+                if any_earlier(ts) else "") + ". Intervals, seeds and the paired "
             "verdicts: [leaderboard/summary.md](leaderboard/summary.md).", END]
     return "\n".join(out)
 
