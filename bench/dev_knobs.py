@@ -111,6 +111,7 @@ def jobs(cfg: KnobsConfig) -> list[tuple[str, dict]]:
     out, seen = [], set()
     for method in cfg.methods:
         planner = method.rpartition("/")[2] or method
+        first = len(out)
         for knob in cfg.knobs:
             if knob not in KNOBS:
                 raise SystemExit(f"error: unknown knob {knob!r}; known: {', '.join(KNOBS)}")
@@ -123,6 +124,9 @@ def jobs(cfg: KnobsConfig) -> list[tuple[str, dict]]:
                 if key not in seen:
                     seen.add(key)
                     out.append((method, o))
+        if len(out) > first and (method, "{}") not in seen:  # the defaults, where no knob value is one
+            seen.add((method, "{}"))
+            out.insert(first, (method, {}))
     for item in cfg.rep_sweep:
         name, sep, _ = item.partition("=")
         if not sep:

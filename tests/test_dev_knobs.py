@@ -37,6 +37,10 @@ def test_one_knob_at_a_time_and_the_defaults_once(knobs):
     assert sum(1 for o in greedy if all(getattr(knobs.DEFAULTS, k) == v for k, v in o.items())) == 1
     assert not any("dijkstra_weight" in o or "interp_step" in o for o in greedy)
     assert {"cleanup": True, "cleanup_failures": 1} in greedy
+    # a knob none of whose values is the default still evaluates the defaults once (the pairing's reference)
+    only = knobs.jobs(knobs.KnobsConfig(methods=("gt-greedy", "dijkstra"), knobs=("revisit_release",)))
+    assert only == [("gt-greedy", {})] + [("gt-greedy", {"avoid_revisits": True, "revisit_release": v})
+                                          for v in (0.0, 1.0, 4.0)]
     sweep = knobs.jobs(knobs.KnobsConfig(methods=(), rep_sweep=("vae=--latent-dim 4",)))
     assert sweep == [("vae/greedy", {"rep_args": ("vae=--latent-dim 4",)})]
     with pytest.raises(SystemExit, match="unknown knob"):
