@@ -87,9 +87,9 @@ class ClosedLoopConfig:
     φ's graph-planning score (`plan2vec.planning_game.graph_planning_success`, whose headline number avoids
     revisits); in a dead end it backs out along the least-visited nodes instead of oscillating. A memoryless
     greedy walk (--no-avoid-revisits) returns into a local minimum of V at every decision; this one leaves
-    it. Chosen on the dev episodes of every task with --revisit-release 2 (docs/EVAL.md, "Settings"). A greedy
-    result's planner settings carry it only when on (a record without it is the memoryless walk: the
-    earlier default, an ablation row)"""
+    it. Chosen with --revisit-release 2 on the dev episodes of the mazes, the C-maze and the rope's tiers
+    (docs/EVAL.md, "Settings"). A greedy result's planner settings carry it only when on (a record without
+    it is the memoryless walk: the earlier default, an ablation row)"""
     revisit_memory: Literal["chain", "stood", "entered"] = "chain"
     """with avoid_revisits, what counts as a visit: 'chain' — the node the agent stood on and every node
     its decision chained through (planned, whether or not the servo got there); 'stood' — only the node
