@@ -93,6 +93,9 @@ def check_inputs(cfg: ClosedLoopConfig) -> None:
     eval_workers(cfg, 1, 0, 0)  # a negative --eval-workers is an error before any training, not after
     if cfg.eval_batch < 1:
         raise SystemExit(f"error: --eval-batch {cfg.eval_batch}: expected at least 1 (1: one episode at a time)")
+    if not np.isfinite(cfg.revisit_release) or cfg.revisit_release < 0:
+        raise SystemExit(f"error: --revisit-release {cfg.revisit_release}: expected a finite number of median edge "
+                         "lengths, at least 0 (0: the memory is never set aside)")
     if cfg.cleanup_failures < 1 or (cfg.cleanup_episodes is not None and cfg.cleanup_episodes < 1):
         raise SystemExit(f"error: --cleanup-failures must be >= 1 and --cleanup-episodes >= 1 (got "
                          f"{cfg.cleanup_failures}, {cfg.cleanup_episodes})")

@@ -760,6 +760,16 @@ def test_avoid_revisits_is_a_greedy_planner_setting_recorded_only_when_on():
     assert jobs.setting_diffs({}, {"dijkstra_weight": "metric"}, "dijkstra") == {}  # other planners unaffected
 
 
+
+def test_a_bad_revisit_release_is_an_error_before_anything_runs(tmp_path):
+    from eval.closed_loop import check_inputs
+    for bad in (-1.0, float("nan"), float("inf")):
+        cfg = ClosedLoopConfig(task="pointmass-open", revisit_release=bad, data=tmp_path / "none", run=tmp_path / "run")
+        with pytest.raises(SystemExit, match=f"--revisit-release {bad}: expected a finite number"):
+            check_inputs(cfg)
+    assert not (tmp_path / "none").exists() and not (tmp_path / "run").exists()
+
+
 def test_a_capped_graph_names_its_node_set_in_the_privileged_planners_identity():
     from types import SimpleNamespace as NS
     from eval.jobs import identity
