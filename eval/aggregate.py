@@ -178,8 +178,12 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
         if sv != servo or ep_set != "test":
             continue
         earlier = earlier_default_label(_planner(by_seed))
-        rules = (("current", "earlier") if earlier is None else ("current",)) if abl == "default" else \
-            (("earlier",) if earlier is not None and abl == earlier else ())
+        if abl == "default":
+            rules = ("current",) if earlier else ("current", "earlier")
+        elif earlier is not None and abl == earlier:
+            rules = ("earlier",)
+        else:
+            continue
         for rule in rules:  # only rows of one servo version pair
             groups[(task, proto, fp, frames, pairs, rule)][method].append((str(cfg_hash), by_seed))
     versions = defaultdict(set)  # (task, frames): the servo versions of its rows

@@ -3,6 +3,7 @@ and the representations they need; a result's identity (its hash names the resul
 label; and the reuse of results: a complete result file, or the escape-on records an escape-off job copies."""
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -222,6 +223,7 @@ def setting_diffs(agent: dict, planner_settings: dict | None = None, planner: st
     return diff
 
 
+@functools.lru_cache(maxsize=None)  # asked once per row and pair; the defaults do not change in a process
 def earlier_default_label(planner: str) -> str | None:
     """The ablation label a result of `planner` made before its optional settings' current defaults gets
     (it lacks them, so it reads as LEGACY: 'avoid_revisits=False' for the greedy planners' memoryless
