@@ -126,11 +126,12 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
 
 
 def load(out: Path) -> list[dict]:
-    """Every kept job (task, seed, tag), summed over the kept runs that ran a part of it (the grid is often
+    """Every kept job (task, data-set size, seed, tag), summed over the kept runs that ran a part of it (the grid is often
     run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs.
     A later run (by its `finished` time) that ran a training stage the job already holds (or, for a pass
     without stages, evaluated a method it holds) is the job run again, not a part of it: it replaces the
-    earlier runs of that job."""
+    earlier runs of that job. A run without its data-set size ran the task's `grid_frames`."""
+    import sim
     jobs: dict[tuple, dict] = {}
     runs = []
     for p in sorted(Path(out).glob("*.json")):
@@ -142,12 +143,15 @@ def load(out: Path) -> list[dict]:
             runs.append((p, r, _check_run(p, r, "not kept by bench/grid_time.py --add")))
     for p, r, parsed in sorted(runs, key=lambda pr: str(pr[1].get("finished") or "")):
         for (task, seed, tag), parts, total in parsed:
-            new = {"task": task, "seed": seed, "tag": tag, "stages": {}, "total": 0.0, "methods": [],
-                   "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1, "eval_cost_version": 1}
-            j = jobs.setdefault((task, seed, tag), new)
+            frames = r.get("frames") or sim.traits(task).grid_frames  # runs of another size are other jobs
+            key = (task, frames, seed, tag)
+            new = {"task": task, "frames": frames, "seed": seed, "tag": tag, "stages": {}, "total": 0.0,
+                   "methods": [], "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1,
+                   "eval_cost_version": 1}
+            j = jobs.setdefault(key, new)
             mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
             if j["runs"] and (mine & held or not mine and not held and set(r.get("methods") or []) & set(j["methods"])):
-                j = jobs[(task, seed, tag)] = new  # the job run again (a stage or a pass done twice)
+                j = jobs[key] = new  # the job run again (a stage or a pass done twice)
             for k, v in parts.items():
                 j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
             j["total"] += total
@@ -164,6 +168,14 @@ def load(out: Path) -> list[dict]:
         j["cpu_count"] = "/".join(str(c) for c in sorted(j["cpu_count"], key=str))
         out_jobs.append(j)
     return out_jobs
+
+
+def job_label(j: dict) -> str:
+    """`<task> seed <S> <tag>`, with the data-set size after the task where it is not the task's `grid_frames`."""
+    import sim
+    from eval.summary import frames_label
+    size = "" if j["frames"] == sim.traits(j["task"]).grid_frames else f" {frames_label(j['frames'])}"
+    return f"{j['task']}{size} seed {j['seed']} {j['tag']}"
 
 
 def fmt(s: float | None) -> str:
@@ -183,9 +195,11 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
     A stage that some task's jobs ran but this task's did not (e.g. its graph run was trained in an
     earlier, unkept run) is taken from the median over the other tasks of its family (sim.traits: a rope
     episode costs about 16 point-mass ones), else over every task, and named in `borrowed`. A task is
-    projected for the methods that apply to it (`eval.leaderboard.applies`: no gt-greedy on the rope).
+    projected for the methods that apply to it (`eval.leaderboard.applies`: no gt-greedy on the rope). Only
+    jobs at their task's default data-set size (`grid_frames`) are projected or borrowed from.
     Returns (per task, total over the measured tasks, or None when none is measured)."""
     import sim
+    jobs = [j for j in jobs if j.get("frames", sim.traits(j["task"]).grid_frames) == sim.traits(j["task"]).grid_frames]
     methods = sorted({m for j in jobs for m in j["methods"]})
     procs = max((j["eval_processes"] for j in jobs), default=1)
 
@@ -240,11 +254,12 @@ def table(cfg: GridTimeConfig) -> str:
              "|---|---|---|---|---|---|" + "---|" * len(cols) + "---|"]
     for j in jobs:
         cells = [fmt(j["stages"].get(c)) for c in cols]
-        lines.append(f"| {j['task']} seed {j['seed']} {j['tag']} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | {j['eval_processes']} | {j['eval_cost_version']} | "
+        lines.append(f"| {job_label(j)} | {len(j['methods'])} | {j['threads']} | {j['cpu_count']} | {j['eval_processes']} | {j['eval_cost_version']} | "
                      + " | ".join(cells) + f" | {fmt(j['total'])} |")
     per, total = project(jobs, cfg.tasks, cfg.seeds)
     lines += ["", f"## The default grid, projected ({cfg.seeds} seeds per task)", "",
-              "Per task: the median of each stage over the kept jobs that ran it, summed per seed, times "
+              "Per task: the median of each stage over the kept jobs that ran it (at the task's default data-set "
+              "size; a job of another size names it after the task above), summed per seed, times "
               f"{cfg.seeds}; the evaluations and passes as the median seconds per method evaluated, times the "
               f"methods the kept jobs evaluated that apply to the task "
               f"({', '.join(sorted({m for q in per.values() for m in q['methods']}))}; gt-greedy needs the agent's position), "

@@ -15,7 +15,7 @@ def gt(load_bench):
 def _timings(path: Path, jobs: dict, **run) -> Path:
     path.write_text(json.dumps({"total_s": 1.0, "jobs": jobs, "runs": [
         {"total_s": 1.0, "jobs": jobs, "cpu_count": 2, "code_version": "abc1234", "finished": "2026-12-17T08:00:00",
-         **run, "config": {"threads": 2, "methods": ["plan2vec/greedy", "dijkstra"], "servos": ["learned"], "frames": 20000,
+         **run, "config": {"threads": 2, "methods": ["plan2vec/greedy", "dijkstra"], "servos": ["learned"], "frames": None,
                     "results": "/some/machine/path"}}]}))
     return path
 
@@ -176,3 +176,28 @@ def test_evaluations_of_a_newer_evaluation_cost_version_supersede_the_older_ones
     assert per["pointmass-ring"]["stages"]["evaluate"] == pytest.approx(200.0)
     text = gt.table(gt.GridTimeConfig(out=out, tasks=("rope", "pointmass-ring")))
     assert "| rope seed 2 default | 2 | 2 | 2 | 2 | 2 |" in text and "| rope seed 1 default | 2 | 2 | 2 | 2 | 1 |" in text
+
+
+def test_jobs_of_two_data_set_sizes_are_two_jobs_named_by_size_and_only_the_default_size_is_projected(gt, tmp_path):
+    out = tmp_path / "timings"
+    for name, frames, train, finished in (("a", 100000, 300.0, "2026-12-16"), ("b", 1000000, 420.0, "2026-12-17")):
+        src = _timings(tmp_path / f"{name}.json", {"pointmaze-medium/seed0": {"train": train, "total": 2 * train}},
+                       finished=f"{finished}T08:00:00")
+        d = json.loads(src.read_text())
+        d["runs"][0]["config"]["frames"] = frames
+        src.write_text(json.dumps(d))
+        gt.keep(src, out, name)
+    # the room at its default size (a run without frames ran the task's grid_frames)
+    _timings(tmp_path / "c.json", {"pointmass-open/seed0": {"train": 100.0, "total": 200.0}})
+    gt.keep(tmp_path / "c.json", out, "c")
+    jobs = gt.load(out)
+    by = {(j["task"], j["frames"]): j for j in jobs}
+    # the 1M run is not "the 100k job run again": both stand, each with its own stages
+    assert by[("pointmaze-medium", 100000)]["stages"]["train"] == 300.0
+    assert by[("pointmaze-medium", 1000000)]["stages"]["train"] == 420.0
+    text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "pointmaze-medium")))
+    assert "| pointmaze-medium 100k seed 0 default |" in text and "| pointmaze-medium 1M seed 0 default |" in text
+    assert "| pointmass-open seed 0 default |" in text
+    # the projection is of the default grid: the maze's jobs are at other sizes than its grid_frames
+    per, _ = gt.project(jobs, ("pointmass-open", "pointmaze-medium"), seeds=3)
+    assert "pointmaze-medium" not in per and per["pointmass-open"]["stages"]["train"] == 100.0
