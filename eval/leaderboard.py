@@ -15,7 +15,8 @@ seeds: `eval.scoring.bootstrap_ci`). Every row names its seeds, data-set size(s)
 and the code versions of training and evaluation.
 
 Writes leaderboard/leaderboard.md (README tables), leaderboard.csv, leaderboard.json,
-leaderboard/success.png (success with intervals) and leaderboard/success_vs_time.png.
+leaderboard/success.png (success with intervals), leaderboard/success_vs_time.png and
+leaderboard/success_vs_frames.png (success against the data-set size, for the tasks measured at several).
 """
 from __future__ import annotations
 
@@ -317,7 +318,58 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
     fig.tight_layout()
     written.append(_save(fig, out / "success_vs_time.png"))
     plt.close(fig)
+    path = plot_success_vs_frames(main, out / "success_vs_frames.png", colours)
+    if path is not None:
+        written.append(path)
     return written
+
+
+def frames_series(rows: list[dict], servo: str = "learned") -> dict[str, dict[str, list[tuple[int, dict]]]]:
+    """Per task with default test rows at two or more data-set sizes: per method, (frames, success) in
+    frames order, from the rows of one data-set size each (the rows that pool seeds of several sizes are
+    left out)."""
+    out: dict[str, dict[str, list[tuple[int, dict]]]] = {}
+    for r in rows:
+        if r["ablation"] != "default" or r["episode_set"] != "test" or r["servo"] != servo:
+            continue
+        if len(r["data_frames"]) != 1:
+            continue
+        out.setdefault(r["task"], {}).setdefault(r["method"], []).append((r["data_frames"][0], r["success"]))
+    keep = {}
+    for task, by in out.items():
+        if len({f for pts in by.values() for f, _ in pts}) >= 2:
+            keep[task] = {m: sorted(pts, key=lambda fs: fs[0]) for m, pts in by.items()}
+    return keep
+
+
+def plot_success_vs_frames(main: list[dict], path: Path, colours: dict) -> Path | None:
+    """leaderboard/success_vs_frames.png: success (learned servo, test episodes, default rows, 95 %
+    intervals) against the data-set size, one panel per task measured at two or more sizes."""
+    import matplotlib.pyplot as plt
+
+    series = frames_series(main)
+    if not series:
+        return None
+    tasks = sorted(series)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6.2 * len(tasks), 3.4), squeeze=False)
+    for ax, t in zip(axes[0], tasks):
+        sizes = sorted({f for pts in series[t].values() for f, _ in pts})
+        for m in sorted(series[t], key=method_sort_key):
+            pts = series[t][m]
+            xs = [f for f, _ in pts]
+            ys = [100 * s["mean"] for _, s in pts]
+            err = [[100 * (s["mean"] - s["lo"]) for _, s in pts], [100 * (s["hi"] - s["mean"]) for _, s in pts]]
+            ax.errorbar(xs, ys, yerr=err, fmt="o-", ms=4, capsize=2, color=colours.get(m, "k"), label=m)
+        ax.set_xscale("log")
+        ax.set_xticks(sizes, [summary.frames_label(f) for f in sizes])
+        ax.minorticks_off()
+        ax.set(xlabel="frames in the data set", ylabel="success % (learned servo, test)", title=t, ylim=(-3, 103))
+        ax.title.set_fontsize(9)
+        ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
 
 
 def _save(fig, path: Path) -> Path:
@@ -648,7 +700,8 @@ def main(argv=None) -> list[dict]:
         from eval.webpage import build_site
         print(f"web page -> {build_site(cfg.results, cfg.out, cfg.html, rows=rows)}")
     print((Path(cfg.out) / "leaderboard.md").read_text())
-    print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, success.png, success_vs_time.png")
+    print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, success.png, success_vs_time.png, "
+          "success_vs_frames.png")
     return rows
 
 

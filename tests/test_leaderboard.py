@@ -561,3 +561,24 @@ def test_a_greedy_row_of_the_earlier_walk_is_an_ablation_the_summary_shows_marke
     assert cells["hilp/greedy"][0].earlier
     verdicts = {b: c[0] for b, c in tier.verdicts}
     assert not verdicts["dijkstra"].earlier and verdicts["hilp/greedy"].earlier
+
+
+def test_success_against_frames_takes_each_tasks_default_learned_rows_of_one_size_and_needs_two_sizes():
+    from eval import leaderboard as lb
+
+    def row(task, method, frames, mean, servo="learned", ablation="default", episode_set="test"):
+        return {"task": task, "method": method, "data_frames": frames, "servo": servo, "ablation": ablation,
+                "episode_set": episode_set, "success": {"mean": mean, "lo": mean, "hi": mean}}
+
+    rows = [row("pointmaze-medium", "plan2vec/greedy", [1000000], 1.0),
+            row("pointmaze-medium", "plan2vec/greedy", [100000], 0.9),
+            row("pointmaze-medium", "hilp/greedy", [100000], 0.5),  # one size only: still drawn, a point
+            row("pointmaze-medium", "dijkstra", [100000], 0.2, servo="oracle"),  # not the learned servo
+            row("pointmaze-medium", "dijkstra", [100000], 0.2, ablation="escape-off"),  # an ablation
+            row("pointmaze-medium", "dijkstra", [20000], 0.2, episode_set="dev"),  # dev episodes
+            row("pointmaze-medium", "random", [20000, 100000], 0.0),  # seeds of two sizes pooled
+            row("pointmass-open", "plan2vec/greedy", [20000], 1.0)]  # one size: no panel
+    series = lb.frames_series(rows)
+    assert list(series) == ["pointmaze-medium"]
+    assert series["pointmaze-medium"]["plan2vec/greedy"] == [(100000, rows[1]["success"]), (1000000, rows[0]["success"])]
+    assert set(series["pointmaze-medium"]) == {"plan2vec/greedy", "hilp/greedy"}
