@@ -349,6 +349,7 @@ def plot_success_vs_frames(main: list[dict], path: Path, colours: dict) -> Path 
 
     series = frames_series(main)
     if not series:
+        Path(path).unlink(missing_ok=True)  # no task at two sizes any more: no figure left from an earlier build
         return None
     tasks = sorted(series)
     fig, axes = plt.subplots(1, len(tasks), figsize=(6.2 * len(tasks), 3.4), squeeze=False)

@@ -563,7 +563,7 @@ def test_a_greedy_row_of_the_earlier_walk_is_an_ablation_the_summary_shows_marke
     assert not verdicts["dijkstra"].earlier and verdicts["hilp/greedy"].earlier
 
 
-def test_success_against_frames_takes_each_tasks_default_learned_rows_of_one_size_and_needs_two_sizes():
+def test_success_against_frames_takes_each_tasks_default_learned_rows_of_one_size_and_needs_two_sizes(tmp_path):
     from eval import leaderboard as lb
 
     def row(task, method, frames, mean, servo="learned", ablation="default", episode_set="test"):
@@ -580,5 +580,8 @@ def test_success_against_frames_takes_each_tasks_default_learned_rows_of_one_siz
             row("pointmass-open", "plan2vec/greedy", [20000], 1.0)]  # one size: no panel
     series = lb.frames_series(rows)
     assert list(series) == ["pointmaze-medium"]
+    stale = tmp_path / "success_vs_frames.png"
+    stale.write_bytes(b"from an earlier build")
+    assert lb.plot_success_vs_frames(rows[-1:], stale, {}) is None and not stale.exists()
     assert series["pointmaze-medium"]["plan2vec/greedy"] == [(100000, rows[1]["success"]), (1000000, rows[0]["success"])]
     assert set(series["pointmaze-medium"]) == {"plan2vec/greedy", "hilp/greedy"}
