@@ -170,11 +170,16 @@ def load(out: Path) -> list[dict]:
     return out_jobs
 
 
+def at_default_size(j: dict) -> bool:
+    """Whether a kept job ran its task's default data-set size (`grid_frames`; a job without a size did)."""
+    import sim
+    return j.get("frames") in (None, sim.traits(j["task"]).grid_frames)
+
+
 def job_label(j: dict) -> str:
     """`<task> seed <S> <tag>`, with the data-set size after the task where it is not the task's `grid_frames`."""
-    import sim
     from eval.summary import frames_label
-    size = "" if j["frames"] == sim.traits(j["task"]).grid_frames else f" {frames_label(j['frames'])}"
+    size = "" if at_default_size(j) else f" {frames_label(j['frames'])}"
     return f"{j['task']}{size} seed {j['seed']} {j['tag']}"
 
 
@@ -199,7 +204,7 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
     jobs at their task's default data-set size (`grid_frames`) are projected or borrowed from.
     Returns (per task, total over the measured tasks, or None when none is measured)."""
     import sim
-    jobs = [j for j in jobs if j.get("frames", sim.traits(j["task"]).grid_frames) == sim.traits(j["task"]).grid_frames]
+    jobs = [j for j in jobs if at_default_size(j)]
     methods = sorted({m for j in jobs for m in j["methods"]})
     procs = max((j["eval_processes"] for j in jobs), default=1)
 

@@ -27,6 +27,7 @@ YARDSTICK_NAMES = {"oracle": "oracle (planner on the true state graph)",
                    "gt-greedy": "gt-greedy (privileged: true positions)", "random": "random walk"}
 STALE = "†"  # a learned-servo row whose inverse model was trained on pairs other than the task's default
 EARLIER = "‡"  # a greedy row of the earlier default walk (memoryless), shown where the current one has not run
+EARLIER_LEGEND = "the greedy walk of the earlier default (memoryless), due for a re-run"  # README and page
 
 
 @dataclass
@@ -249,7 +250,7 @@ def readme_block(rows: list[dict], comps: list[dict]) -> str:
     out += [line(m, "yardsticks") for m in yard]
     out += ["", "Test episodes, learned servo, default settings, mean over seeds; **bold**: the best row that learns "
             f"from the images, per column; {STALE}: its servo is due for a re-run" + (
-                f"; {EARLIER}: the greedy walk of the earlier default (memoryless), due for a re-run"
+                f"; {EARLIER}: {EARLIER_LEGEND}"
                 if any_earlier(ts) else "") + ". Intervals, seeds and the paired "
             "verdicts: [leaderboard/summary.md](leaderboard/summary.md).", END]
     return "\n".join(out)

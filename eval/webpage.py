@@ -245,7 +245,7 @@ def _summary_html(tiers: list) -> list[str]:
            '<p class="meta-line">Success % on the test episodes with the learned servo (the end-to-end number) and '
            'the default settings, mean [95% interval]. <strong>Bold</strong>: the best row that learns from the '
            f'images, per column; {e(summary.STALE)}: its servo is due for a re-run' +
-           (f'; {e(summary.EARLIER)}: the greedy walk of the earlier default (memoryless), due for a re-run'
+           (f'; {e(summary.EARLIER)}: {e(summary.EARLIER_LEGEND)}'
             if summary.any_earlier(tiers) else '') + '. Click a header to sort, a cell to open its task.</p>']
     for t in tiers:
         out.append(f'<h3>{e(t.title)}</h3>')
