@@ -41,10 +41,10 @@ from eval.aggregate import (COMPARE, COMPARE_WITH, PLANNERS_VS_DESCENT, ROW_METR
                             aggregate_row, comparisons, load_results, row_ablation, row_key, servo_pairs)
 from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl,
                          compact_records, write_jsonl_gz)
-from eval import summary
+from eval import field, summary
 from eval.methods import GRID_METHODS
 from eval.tables import (fmt_ci, fmt_plain, has_improvement, labels, method_sort_key, row_label,  # noqa: F401
-                         servo_cell)
+                         servo_cell, task_sort_key)
 
 RECORDS = ROOT / "leaderboard" / "records"  # the committed per-episode records the tables are built from
 
@@ -161,7 +161,7 @@ class NoRecords(SystemExit):
 
 def _comparison_tables(comps: list[dict], level: str = "###") -> list[str]:
     lines = []
-    for task in sorted({c["task"] for c in comps}):
+    for task in sorted({c["task"] for c in comps}, key=task_sort_key):  # mazes first
         lines += [f"{level} {task}", "", "| row | vs | success Δ | SPL Δ | verdict | seeds | frames |",
                   "|---|---|---|---|---|---|---|"]
         for c in comps:
@@ -199,7 +199,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
                  "representation per seed; code = evaluation commit(s). Servo 'learned (pairs k ≤ K)': an inverse "
                  "model trained on frame pairs up to K steps apart, other than the task's current default "
                  "(docs/EVAL.md, 'Inverse model'): such a row is due for a re-run with the current servo.")
-    for task in sorted({r["task"] for r in rows}):
+    for task in sorted({r["task"] for r in rows}, key=task_sort_key):  # mazes first
         for ep_set in ("test", "dev"):
             for part, sel in (("", lambda r: r["ablation"] == "default"), (" — ablations", lambda r: r["ablation"] != "default")):
                 rs = [r for r in rows if r["task"] == task and r["episode_set"] == ep_set and sel(r)]
@@ -264,7 +264,7 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
     if not main:
         return []
     written = []
-    tasks = sorted({r["task"] for r in main})
+    tasks = sorted({r["task"] for r in main}, key=task_sort_key)
     servos = sorted({r["servo"] for r in main})
     fig, axes = plt.subplots(len(servos), 1, figsize=(max(6, 1.6 * len(tasks) * 2), 2.8 * len(servos)), squeeze=False)
     methods = plot_methods(rows)
@@ -351,7 +351,7 @@ def plot_success_vs_frames(main: list[dict], path: Path, colours: dict) -> Path 
     if not series:
         Path(path).unlink(missing_ok=True)  # no task at two sizes any more: no figure left from an earlier build
         return None
-    tasks = sorted(series)
+    tasks = sorted(series, key=task_sort_key)
     fig, axes = plt.subplots(1, len(tasks), figsize=(6.2 * len(tasks), 3.4), squeeze=False)
     for ax, t in zip(axes[0], tasks):
         sizes = sorted({f for pts in series[t].values() for f, _ in pts})
@@ -415,6 +415,13 @@ def readme_block(out: Path) -> str:
     """README.md's generated block from the leaderboard folder `out` (its leaderboard.json)."""
     js = json.loads((Path(out) / "leaderboard.json").read_text())
     return summary.readme_block(js["rows"], js["comparisons"])
+
+
+def field_block(out: Path) -> str:
+    """docs/POINTMAZE.md's generated block (OGBench's published rates beside ours) from the leaderboard folder
+    `out` (its leaderboard.json)."""
+    js = json.loads((Path(out) / "leaderboard.json").read_text())
+    return field.block(js["rows"], js["comparisons"], field.load_published())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -697,6 +704,9 @@ def main(argv=None) -> list[dict]:
     if Path(cfg.out).resolve() == (ROOT / "leaderboard").resolve() and (ROOT / "README.md").is_file():
         if summary.write_readme(ROOT / "README.md", readme_block(cfg.out)):  # the committed tables: README's block too
             print("README.md: its leaderboard summary block was rewritten")
+        if (ROOT / "docs" / "POINTMAZE.md").is_file() and field.write_doc(ROOT / "docs" / "POINTMAZE.md",
+                                                                       field_block(cfg.out)):
+            print("docs/POINTMAZE.md: its side-by-side block (OGBench's published rates and ours) was rewritten")
     if cfg.html is not None:
         from eval.webpage import build_site
         print(f"web page -> {build_site(cfg.results, cfg.out, cfg.html, rows=rows)}")

@@ -256,26 +256,37 @@ def readme_block(rows: list[dict], comps: list[dict]) -> str:
     return "\n".join(out)
 
 
-def replace_block(text: str, block: str, where: str = "README.md") -> str:
-    """`text` with the marked block replaced by `block` (which carries the markers)."""
-    if text.count(START) != 1 or text.count(END) != 1 or text.index(START) > text.index(END):
-        raise ValueError(f"{where}: needs exactly one '{START}' line followed by one '{END}' line")
-    return text[:text.index(START)] + block + text[text.index(END) + len(END):]
+def replace_block(text: str, block: str, where: str = "README.md", start: str = START, end: str = END) -> str:
+    """`text` with the block between the marker lines `start` and `end` replaced by `block` (which carries
+    the markers)."""
+    if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+        raise ValueError(f"{where}: needs exactly one '{start}' line followed by one '{end}' line")
+    return text[:text.index(start)] + block + text[text.index(end) + len(end):]
+
+
+def block_of(text: str, start: str, end: str, where: str) -> str:
+    """The block of `text` between the marker lines, markers included."""
+    replace_block(text, "", where, start, end)  # the same checks
+    return text[text.index(start):text.index(end) + len(end)]
 
 
 def readme_block_of(text: str, where: str = "README.md") -> str:
-    """The marked block of `text`, markers included."""
-    replace_block(text, "", where)  # the same checks
-    return text[text.index(START):text.index(END) + len(END)]
+    """README's marked block of `text`, markers included."""
+    return block_of(text, START, END, where)
+
+
+def write_block(path: Path, block: str, start: str, end: str) -> bool:
+    """Rewrite the file's block between the marker lines (atomically); True when it changed."""
+    from eval.common import atomic_write_text
+    path = Path(path)
+    text = path.read_text()
+    new = replace_block(text, block, str(path), start, end)
+    if new == text:
+        return False
+    atomic_write_text(path, new)
+    return True
 
 
 def write_readme(readme: Path, block: str) -> bool:
     """Rewrite README's marked block (atomically); True when it changed."""
-    from eval.common import atomic_write_text
-    readme = Path(readme)
-    text = readme.read_text()
-    new = replace_block(text, block, str(readme))
-    if new == text:
-        return False
-    atomic_write_text(readme, new)
-    return True
+    return write_block(readme, block, START, END)

@@ -323,6 +323,13 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
         "README.md's leaderboard summary block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
     text = (tmp_path / "summary.md").read_text()
     assert text.index("## Mazes") < text.index("## Rooms") < text.index("## Rope")
+    for f in ("leaderboard.md", "comparisons.md"):  # the tables lead with the headline tier too
+        text = (tmp_path / f).read_text()
+        assert text.index("### pointmaze-") < text.index("### pointmass-") < text.index("### rope"), f
+    # docs/POINTMAZE.md's side-by-side block (OGBench's published rates and ours), byte for byte
+    from eval import field
+    assert field.block_of((ROOT / "docs" / "POINTMAZE.md").read_text()) == lb.field_block(tmp_path), \
+        "docs/POINTMAZE.md's side-by-side block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
 
 
 def test_the_readme_block_is_replaced_between_its_markers_only(tmp_path):
@@ -335,6 +342,47 @@ def test_the_readme_block_is_replaced_between_its_markers_only(tmp_path):
     readme.write_text("no markers\n")
     with pytest.raises(ValueError, match=r"README.md: needs exactly one '<!-- leaderboard-summary:start -->'"):
         summary.write_readme(readme, "x")
+
+
+def test_the_side_by_side_block_puts_ogbenchs_published_rates_beside_the_maze_rows():
+    from eval import field
+    pub = field.load_published()
+    assert pub["tasks"]["pointmaze-medium"]["success"]["QRL"] == [82, 5]  # the figures issue 29 quotes
+    assert [pub["tasks"][t]["success"]["QRL"][0] for t in ("pointmaze-medium", "pointmaze-large",
+                                                           "pointmaze-giant")] == [82, 86, 68]
+    rows = [{"task": "pointmaze-large", "data_frames": [100000], "method": m, "servo": "learned",
+             "episode_set": "test", "ablation": "default", "seeds": [0, 1, 2],
+             "success": {"mean": v, "lo": v - 0.05, "hi": min(1.0, v + 0.05)}}
+            for m, v in (("plan2vec/greedy", 0.9), ("dijkstra", 0.97), ("random", 0.0))]
+    rows.append(rows[0] | {"task": "pointmass-open", "data_frames": [20000]})  # a room: not in the block
+    b = field.block(rows, [], pub)
+    assert b.startswith(field.START) and b.endswith(field.END)
+    lines = b.splitlines()
+    assert "| QRL | 82 ± 5 | 86 ± 9 | 68 ± 7 |" in lines
+    assert "| method | large 100k |" in lines  # ours: only the mazes, each with its data-set size
+    assert "| plan2vec/greedy | 90 [85, 95] |" in lines and "| dijkstra | 97 [92, 100] |" in lines
+    assert "Not run yet: medium, giant." in b
+    assert b.index("OGBench, as published") < b.index("This benchmark")
+
+
+def test_a_bad_published_figures_file_is_named_with_its_field(tmp_path):
+    from eval import field
+    good = json.loads(field.PUBLISHED.read_text())
+    f = tmp_path / "pub.json"
+    f.write_text("{not json")
+    with pytest.raises(field.PublishedError, match=r"pub.json: not JSON"):
+        field.load_published(f)
+    with pytest.raises(field.PublishedError, match=r"nope.json: no such file"):
+        field.load_published(tmp_path / "nope.json")
+    bad = json.loads(json.dumps(good))
+    bad["tasks"]["pointmaze-large"]["success"]["HIQL"] = [158, 5]
+    f.write_text(json.dumps(bad))
+    with pytest.raises(field.PublishedError, match=r"tasks.pointmaze-large.success.HIQL must be \[mean %, sd\]"):
+        field.load_published(f)
+    del bad["provenance"]
+    f.write_text(json.dumps(bad))
+    with pytest.raises(field.PublishedError, match=r"missing the field 'provenance'"):
+        field.load_published(f)
 
 
 def test_commit_records_compresses_deterministically_and_refuses_dirty_code(tmp_path):
