@@ -7,9 +7,10 @@
 `<task>/seed<S>-escape-off` / `-cleanup` for the passes after it) the seconds of each stage it ran —
 `collect`, `train` (the graph run: local metric, graph, planning game), `rep:<name>` (each baseline that
 had to be trained), `inverse_model` (the learned servo) — and `total`; the evaluation is what is left
-(`total` minus the stages). `--add` keeps those jobs under `leaderboard/timings/<name>.json` (no machine
+(`total` minus the stages), and `evaluated`, the results it evaluated (not reused). `--add` keeps those jobs under `leaderboard/timings/<name>.json` (no machine
 paths: the jobs, their methods and servos, threads, CPU count, code version); a stage a job did not run
-(its output existed) is simply absent.
+(its output existed) is simply absent, and a job that trained and evaluated nothing (a grid resumed over
+finished jobs) is not kept: its seconds measure no stage, and kept they would replace the job's measured run.
 
 The table: one line per kept job (summed over the kept runs that ran a part of it), then per task the median of each stage over the jobs that ran it and
 the projected wall time of that task's default grid (`--seeds` seeds × every stage once, plus the
@@ -52,6 +53,16 @@ class GridTimeConfig:
     """folder of the kept timings and of grid_time.md"""
 
 
+NOT_STAGES = ("total", "evaluated")  # a job's fields that are not seconds of a stage
+
+
+def did_nothing(secs: dict) -> bool:
+    """A job that trained nothing and evaluated nothing (every result reused): its time measures no stage.
+    `evaluated` (the results evaluated, not reused) is recorded since eval/leaderboard.py counts it; a job
+    without it is kept as before."""
+    return secs.get("evaluated") == 0 and not any(k not in NOT_STAGES for k in secs)
+
+
 def parse_job(label: str) -> tuple[str, int, str]:
     m = JOB.match(label)
     if m is None:
@@ -63,7 +74,7 @@ def stages(secs: dict) -> dict[str, float]:
     """A job's seconds per stage, with `evaluate` = total minus the stages it ran."""
     if "total" not in secs:
         raise ValueError(f"a job's timing has no 'total': {secs}")
-    out = {k: float(v) for k, v in secs.items() if k != "total" and v is not None}
+    out = {k: float(v) for k, v in secs.items() if k not in NOT_STAGES and v is not None}
     out["evaluate"] = round(float(secs["total"]) - sum(out.values()), 1)
     return out
 
@@ -109,7 +120,10 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
     for r in runs:
         _check_run(path, r, "not written by eval/leaderboard.py --run")
         c = r.get("config") or {}
-        kept.append({"jobs": r["jobs"], "total_s": r.get("total_s"), "cpu_count": r.get("cpu_count"),
+        jobs = {label: secs for label, secs in r["jobs"].items() if not did_nothing(secs)}
+        if not jobs:
+            continue
+        kept.append({"jobs": jobs, "total_s": r.get("total_s"), "cpu_count": r.get("cpu_count"),
                      "code_version": r.get("code_version"), "finished": r.get("finished"),
                      "threads": c.get("threads"), "methods": c.get("methods"), "servos": c.get("servos"),
                      "frames": c.get("frames"),
@@ -117,6 +131,8 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
                      "eval_processes": _int_field(path, r, "eval_processes"),
                      # eval.closed_loop.EVAL_COST_VERSION; runs before it was recorded: 1
                      "eval_cost_version": _int_field(path, r, "eval_cost_version")})
+    if not kept:
+        raise SystemExit(f"error: {path}: every job reused its results and trained nothing; no timing to keep")
     if name is None:
         last = kept[-1]
         name = f"{last.get('code_version') or 'unknown'}-{(last.get('finished') or 'unknown').replace(':', '')}"

@@ -424,7 +424,8 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
             if _take is None:
                 if k not in fresh:
                     print(f"[closed loop] {out_dir / stem}.jsonl is complete; reusing it (--overwrite re-runs)")
-                summaries.append({**recs[0], **summarise(recs), "records": recs})
+                # `reused`: its file existed before this call (a grid's timing then measures no evaluation)
+                summaries.append({**recs[0], **summarise(recs), "records": recs, "reused": k not in fresh})
             continue
         if _take is not None and not _take(k):
             continue  # another evaluation process has it

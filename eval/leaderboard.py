@@ -458,7 +458,8 @@ def _run_job(cl, threads: int | None = None, after=None) -> dict:
         cl = dataclasses.replace(cl, threads=threads, eval_workers=cl.eval_workers or threads)  # the CPUs it holds
     try:
         data, run, inv, secs = prepare(cl)
-        evaluate(cl, data, run, inv)
+        done = evaluate(cl, data, run, inv)
+        secs["evaluated"] = sum(not d.get("reused") for d in done)  # results evaluated now (not reused)
     except SystemExit as e:  # closed_loop's error exit would end a Ray worker: report it instead
         if threads is None:
             raise

@@ -155,6 +155,28 @@ def test_a_job_run_again_replaces_its_earlier_timing_instead_of_adding_to_it(gt,
     assert by["escape-off"]["total"] == pytest.approx(150.0)
 
 
+def test_a_resumed_job_that_reused_every_result_does_not_replace_the_measured_one(gt, tmp_path):
+    out = tmp_path / "timings"
+    _timings(tmp_path / "a.json", {"pointmass-ring/seed1": {"train": 300.0, "evaluated": 22, "total": 900.0},
+                                   "pointmass-ring/seed1-escape-off": {"evaluated": 11, "total": 200.0}},
+             finished="2026-12-16T08:00:00")
+    gt.keep(tmp_path / "a.json", out, "a")
+    # the grid resumed: seed 1 trained nothing and reused all its results; seed 2 ran
+    _timings(tmp_path / "b.json", {"pointmass-ring/seed1": {"evaluated": 0, "total": 20.0},
+                                   "pointmass-ring/seed1-escape-off": {"evaluated": 0, "total": 15.0},
+                                   "pointmass-ring/seed2": {"train": 310.0, "evaluated": 22, "total": 950.0}},
+             finished="2026-12-17T08:00:00")
+    kept = json.loads(gt.keep(tmp_path / "b.json", out, "b").read_text())
+    assert list(kept["runs"][0]["jobs"]) == ["pointmass-ring/seed2"]
+    by = {(j["seed"], j["tag"]): j for j in gt.load(out)}
+    assert by[(1, "default")]["stages"] == {"train": 300.0, "evaluate": 600.0}  # `evaluated` is no stage
+    assert by[(1, "escape-off")]["total"] == pytest.approx(200.0)
+    assert by[(2, "default")]["total"] == pytest.approx(950.0)
+    _timings(tmp_path / "c.json", {"pointmass-ring/seed1": {"evaluated": 0, "total": 20.0}})
+    with pytest.raises(SystemExit, match=r"c.json: every job reused its results"):
+        gt.keep(tmp_path / "c.json", out, "c")
+
+
 def test_evaluations_of_a_newer_evaluation_cost_version_supersede_the_older_ones_of_the_task(gt, tmp_path):
     out = tmp_path / "timings"
     # the rope evaluated before the cheaper evaluation code (version 1, written before the field) ...

@@ -227,7 +227,13 @@ def test_leaderboard_sweep_on_ray_equals_local(cluster, tmp_path):
                         "--out", str(ray_dir / "lb"), *SWEEP], env=cluster.env, cwd=ROOT, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
-    main(["--run", "--root", str(loc_dir), "--results", str(loc_dir / "results"), "--out", str(loc_dir / "lb"), *SWEEP])
+    local = ["--run", "--root", str(loc_dir), "--results", str(loc_dir / "results"), "--out", str(loc_dir / "lb"), *SWEEP]
+    main(local)
+    # each job counts the results it evaluated (oracle and random, oracle servo); resumed, it reuses them all
+    assert [j["evaluated"] for j in json.loads((loc_dir / "lb" / "run_timings.json").read_text())["jobs"].values()] == [2, 2]
+    main(local)
+    again = json.loads((loc_dir / "lb" / "run_timings.json").read_text())["runs"][-1]["jobs"]
+    assert [j["evaluated"] for j in again.values()] == [0, 0]
     a, b = _results(loc_dir / "results"), _results(ray_dir / "results")
     assert sorted(b) == sorted(f"{m}--oracle--seed{s}" for m in ("oracle", "random") for s in (0, 1))
     assert a == b  # every record, success and distances included, apart from timings and paths
