@@ -705,8 +705,7 @@ def main(argv=None) -> list[dict]:
     if Path(cfg.out).resolve() == (ROOT / "leaderboard").resolve() and (ROOT / "README.md").is_file():
         if summary.write_readme(ROOT / "README.md", readme_block(cfg.out)):  # the committed tables: README's block too
             print("README.md: its leaderboard summary block was rewritten")
-        if (ROOT / "docs" / "POINTMAZE.md").is_file() and field.write_doc(ROOT / "docs" / "POINTMAZE.md",
-                                                                       field_block(cfg.out)):
+        if field.DOC.is_file() and field.write_doc(field.DOC, field_block(cfg.out)):
             print("docs/POINTMAZE.md: its side-by-side block (OGBench's published rates and ours) was rewritten")
     if cfg.html is not None:
         from eval.webpage import build_site

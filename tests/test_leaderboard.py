@@ -328,7 +328,7 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
         assert text.index("### pointmaze-") < text.index("### pointmass-") < text.index("### rope"), f
     # docs/POINTMAZE.md's side-by-side block (OGBench's published rates and ours), byte for byte
     from eval import field
-    assert field.block_of((ROOT / "docs" / "POINTMAZE.md").read_text()) == lb.field_block(tmp_path), \
+    assert field.block_of(field.DOC.read_text()) == lb.field_block(tmp_path), \
         "docs/POINTMAZE.md's side-by-side block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
 
 
