@@ -96,8 +96,7 @@ def block(rows: list[dict], comps: list[dict], published: dict) -> str:
                                        f"{','.join(map(str, t.columns[j].seeds))}" for j in cols)
             + "." + (f" Not run yet: {', '.join(missing)}." if missing else "")]
     if any(c is not None and (c.stale or c.earlier) for _, cells in t.rows + t.yardsticks for c in cells):
-        out[-1] += (f" {summary.STALE}: its servo is due for a re-run; {summary.EARLIER}: "
-                    f"{summary.EARLIER_LEGEND} (leaderboard/summary.md).")
+        out[-1] += f" {summary.marks_legend(True)} (leaderboard/summary.md)."
     out.append(END)
     return "\n".join(out)
 

@@ -158,6 +158,14 @@ def summarise(records: list[dict]) -> dict:
 
 
 # ---- bootstrap ------------------------------------------------------------------------------
+def _counts(draws: np.ndarray, k: int) -> np.ndarray:
+    """(replicates, k) float counts of each value 0..k-1 in each row of `draws`: one bincount over the rows
+    offset by k each (the same integers a bincount per row gives)."""
+    b = draws.shape[0]
+    flat = (draws + k * np.arange(b)[:, None]).ravel()
+    return np.bincount(flat, minlength=b * k).reshape(b, k).astype(np.float64)
+
+
 def bootstrap_ci(groups, n_boot: int = 2000, alpha: float = 0.05, seed: int = 0,
                  hierarchical: bool = True) -> tuple[float, float, float]:
     """Mean and percentile bootstrap (1 − alpha) interval of per-episode values grouped by seed.
@@ -188,9 +196,8 @@ def bootstrap_ci(groups, n_boot: int = 2000, alpha: float = 0.05, seed: int = 0,
         stats = pooled[idx].mean(1)
     else:
         # counts of each seed and each episode id in every replicate; stat = Σ c_s w_e v_se / Σ c_s w_e m_se
-        cs = np.stack([np.bincount(r, minlength=S) for r in rng.integers(0, S, size=(n_boot, S))]).astype(np.float64) \
-            if S > 1 else np.ones((n_boot, 1))
-        we = np.stack([np.bincount(r, minlength=E) for r in rng.integers(0, E, size=(n_boot, E))]).astype(np.float64)
+        cs = _counts(rng.integers(0, S, size=(n_boot, S)), S) if S > 1 else np.ones((n_boot, 1))
+        we = _counts(rng.integers(0, E, size=(n_boot, E)), E)
         num = np.einsum("bs,se,be->b", cs, V0, we)
         den = np.einsum("bs,se,be->b", cs, M.astype(np.float64), we)
         ok = den > 0

@@ -30,6 +30,11 @@ EARLIER = "‡"  # a greedy row of the earlier default walk (memoryless), shown 
 EARLIER_LEGEND = "the greedy walk of the earlier default (memoryless), due for a re-run"  # README and page
 
 
+def marks_legend(earlier: bool) -> str:
+    """The legend of the marks in README's and POINTMAZE's blocks: `STALE`'s, then `EARLIER`'s where shown."""
+    return f"{STALE}: its servo is due for a re-run" + (f"; {EARLIER}: {EARLIER_LEGEND}" if earlier else "")
+
+
 @dataclass
 class Cell:
     text: str
@@ -249,9 +254,7 @@ def readme_block(rows: list[dict], comps: list[dict]) -> str:
     out.append("| *yardsticks* |" + " |" * len(heads))
     out += [line(m, "yardsticks") for m in yard]
     out += ["", "Test episodes, learned servo, default settings, mean over seeds; **bold**: the best row that learns "
-            f"from the images, per column; {STALE}: its servo is due for a re-run" + (
-                f"; {EARLIER}: {EARLIER_LEGEND}"
-                if any_earlier(ts) else "") + ". Intervals, seeds and the paired "
+            f"from the images, per column; {marks_legend(any_earlier(ts))}. Intervals, seeds and the paired "
             "verdicts: [leaderboard/summary.md](leaderboard/summary.md).", END]
     return "\n".join(out)
 
