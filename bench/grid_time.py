@@ -144,9 +144,9 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
 def load(out: Path) -> list[dict]:
     """Every kept job (task, data-set size, seed, tag), summed over the kept runs that ran a part of it (the grid is often
     run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs.
-    A later run (by its `finished` time) that ran a training stage the job already holds (or, for a pass
-    without stages, evaluated a method it holds) is the job run again, not a part of it: it replaces the
-    earlier runs of that job. A run without its data-set size ran the task's `grid_frames`."""
+    A later run (by its `finished` time) that ran a training stage the job already holds, or evaluated a
+    method of a job that holds no training stage (an evaluation-only pass, then the job run whole), is the
+    job run again, not a part of it: it replaces the earlier runs of that job. A run without its data-set size ran the task's `grid_frames`."""
     import sim
     jobs: dict[tuple, dict] = {}
     runs = []
@@ -166,7 +166,7 @@ def load(out: Path) -> list[dict]:
                    "eval_cost_version": 1}
             j = jobs.setdefault(key, new)
             mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
-            if j["runs"] and (mine & held or not mine and not held and set(r.get("methods") or []) & set(j["methods"])):
+            if j["runs"] and (mine & held or not held and set(r.get("methods") or []) & set(j["methods"])):
                 j = jobs[key] = new  # the job run again (a stage or a pass done twice)
             for k, v in parts.items():
                 j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)

@@ -12,10 +12,10 @@ def gt(load_bench):
     return load_bench("grid_time")
 
 
-def _timings(path: Path, jobs: dict, **run) -> Path:
+def _timings(path: Path, jobs: dict, methods=("plan2vec/greedy", "dijkstra"), **run) -> Path:
     path.write_text(json.dumps({"total_s": 1.0, "jobs": jobs, "runs": [
         {"total_s": 1.0, "jobs": jobs, "cpu_count": 2, "code_version": "abc1234", "finished": "2026-12-17T08:00:00",
-         **run, "config": {"threads": 2, "methods": ["plan2vec/greedy", "dijkstra"], "servos": ["learned"], "frames": None,
+         **run, "config": {"threads": 2, "methods": list(methods), "servos": ["learned"], "frames": None,
                     "results": "/some/machine/path"}}]}))
     return path
 
@@ -153,6 +153,25 @@ def test_a_job_run_again_replaces_its_earlier_timing_instead_of_adding_to_it(gt,
     by = {j["tag"]: j for j in gt.load(out)}
     assert by["default"]["stages"] == {"train": 280.0, "evaluate": 420.0} and by["default"]["runs"] == 1
     assert by["escape-off"]["total"] == pytest.approx(150.0)
+
+
+def test_a_job_run_whole_after_an_evaluation_only_pass_of_its_methods_replaces_the_pass(gt, tmp_path):
+    """An evaluation-only pass (no stage: models that existed), then the job run whole with training and
+    the same methods: the job's timing is the whole run's, not the two summed."""
+    out = tmp_path / "timings"
+    _timings(tmp_path / "a.json", {"pointmass-ring/seed1": {"total": 400.0}}, finished="2026-12-16T08:00:00")
+    gt.keep(tmp_path / "a.json", out, "a")
+    _timings(tmp_path / "b.json", {"pointmass-ring/seed1": {"train": 280.0, "total": 700.0}},
+             finished="2026-12-17T08:00:00")
+    gt.keep(tmp_path / "b.json", out, "b")
+    (j,) = gt.load(out)
+    assert j["stages"] == {"train": 280.0, "evaluate": 420.0} and j["runs"] == 1 and j["total"] == pytest.approx(700.0)
+    # a part with other methods and a stage of its own (a baseline trained later) is still added
+    _timings(tmp_path / "c.json", {"pointmass-ring/seed1": {"rep:vae": 100.0, "total": 160.0}},
+             finished="2026-12-18T08:00:00", methods=["vae/greedy"])
+    gt.keep(tmp_path / "c.json", out, "c")
+    (j,) = gt.load(out)
+    assert j["runs"] == 2 and j["total"] == pytest.approx(860.0) and j["stages"]["rep:vae"] == 100.0
 
 
 def test_a_resumed_job_that_reused_every_result_does_not_replace_the_measured_one(gt, tmp_path):
