@@ -146,7 +146,8 @@ def load(out: Path) -> list[dict]:
     run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs.
     A later run (by its `finished` time) that ran a training stage the job already holds, or evaluated a
     method of a job that holds no training stage (an evaluation-only pass, then the job run whole), is the
-    job run again, not a part of it: it replaces the earlier runs of that job. A run without its data-set size ran the task's `grid_frames`."""
+    job run again, not a part of it: it replaces the earlier runs of that job. A run without its data-set
+    size ran the task's `grid_frames`."""
     import sim
     jobs: dict[tuple, dict] = {}
     runs = []
