@@ -15,6 +15,7 @@ An episode stops at its first success (success "at any step") or when the budget
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -166,6 +167,17 @@ def _counts(draws: np.ndarray, k: int) -> np.ndarray:
     return np.bincount(flat, minlength=b * k).reshape(b, k).astype(np.float64)
 
 
+@functools.lru_cache(maxsize=32)
+def _replicate_counts(S: int, E: int, n_boot: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The hierarchical bootstrap's draws, (n_boot, S) seed counts and (n_boot, E) episode counts, from a
+    generator seeded with `seed`: the same for every metric and row of that shape, so drawn once (read-only)."""
+    rng = np.random.default_rng(seed)
+    cs = _counts(rng.integers(0, S, size=(n_boot, S)), S) if S > 1 else np.ones((n_boot, 1))
+    we = _counts(rng.integers(0, E, size=(n_boot, E)), E)
+    cs.flags.writeable = we.flags.writeable = False
+    return cs, we
+
+
 def bootstrap_ci(groups, n_boot: int = 2000, alpha: float = 0.05, seed: int = 0,
                  hierarchical: bool = True) -> tuple[float, float, float]:
     """Mean and percentile bootstrap (1 − alpha) interval of per-episode values grouped by seed.
@@ -188,16 +200,14 @@ def bootstrap_ci(groups, n_boot: int = 2000, alpha: float = 0.05, seed: int = 0,
     M = np.isfinite(V)
     V0 = np.where(M, V, 0.0)
     point = float(V0.sum() / M.sum())
-    rng = np.random.default_rng(seed)
     S, E = V.shape
     if not hierarchical:
         pooled = V[M]
-        idx = rng.integers(0, pooled.size, size=(n_boot, pooled.size))
+        idx = np.random.default_rng(seed).integers(0, pooled.size, size=(n_boot, pooled.size))
         stats = pooled[idx].mean(1)
     else:
         # counts of each seed and each episode id in every replicate; stat = Σ c_s w_e v_se / Σ c_s w_e m_se
-        cs = _counts(rng.integers(0, S, size=(n_boot, S)), S) if S > 1 else np.ones((n_boot, 1))
-        we = _counts(rng.integers(0, E, size=(n_boot, E)), E)
+        cs, we = _replicate_counts(S, E, n_boot, seed)
         num = np.einsum("bs,se,be->b", cs, V0, we)
         den = np.einsum("bs,se,be->b", cs, M.astype(np.float64), we)
         ok = den > 0
