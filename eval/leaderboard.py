@@ -40,8 +40,8 @@ import numpy as np
 from eval.aggregate import (COMPARE, COMPARE_WITH, PLANNERS_VS_DESCENT, ROW_METRICS, aggregate,  # noqa: F401
                             aggregate_row, comparisons, load_results, row_ablation, row_key, servo_pairs)
 from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl,
-                         compact_records, write_jsonl_gz)
-from eval import field, summary
+                         compact_records, to_json, write_jsonl_gz)
+from eval import field, graph_runs, summary
 from eval.methods import GRID_METHODS
 from eval.tables import (fmt_ci, fmt_plain, has_improvement, labels, method_sort_key, row_label,  # noqa: F401
                          servo_cell, task_sort_key)
@@ -71,6 +71,9 @@ class LeaderboardConfig:
     commit_records: Path | None = None
     """copy the complete result files of this results root (e.g. results/) into leaderboard/records as
     compressed records, then build from them (a record made on a dirty tree is refused unless --allow-dirty)"""
+    graph_runs: bool = False
+    """add φ's graph-planning score of every committed plan2vec record's run folder that is on this machine
+    (with the record's files) to leaderboard/records/graph_runs.json, then build (eval/graph_runs.py)"""
     html: Path | None = None
     """also write the static web page into this folder (index.html, assets/, gifs/; docs/WEBPAGE.md)"""
     run_results: Path = Path("results")
@@ -127,6 +130,10 @@ class LeaderboardConfig:
     """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
     ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
     """--run: tasks of the ablation rows"""
+    ablation_tags: tuple[str, ...] = tuple(ABLATIONS)
+    """--run: which ablation rows (rgt, rlocal_metric: the reward; soft: soft value iteration; d2, d16: the
+    latent dim). Each trains φ anew into main-n<frames>-s<seed>-<tag>, on the local metric and graph of the
+    default run of its (task, seed) when that run has them (only value iteration differs)"""
     ablation_methods: tuple[str, ...] = ("plan2vec/greedy", "plan2vec/interp")
     """--run: methods of the ablation rows"""
     ablation_servos: tuple[str, ...] = ("learned",)
@@ -404,6 +411,8 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
     js = {"meta": meta, "rows": rows, "comparisons": comps}
     if descent:
         js["planners_vs_descent"] = descent
+    committed = Path(results).resolve() == RECORDS.resolve()  # else a results root: its run folders are read too
+    js["graph_runs"] = graph_runs.table_rows(by_key, rows, graph_runs.load(results), runs_on_disk=not committed)
     atomic_write_json(out / "leaderboard.json", js)
     atomic_write_text(out / "comparisons.md", comparisons_markdown(comps, meta, descent))
     atomic_write_text(out / "summary.md", summary.markdown(rows, comps, meta))
@@ -415,6 +424,13 @@ def readme_block(out: Path) -> str:
     """README.md's generated block from the leaderboard folder `out` (its leaderboard.json)."""
     js = json.loads((Path(out) / "leaderboard.json").read_text())
     return summary.readme_block(js["rows"], js["comparisons"])
+
+
+def graph_runs_block(out: Path) -> str:
+    """docs/PLAN2VEC_FIGURES.md's generated block (φ's graph-planning score beside the closed loop, default and
+    ablation rows) from the leaderboard folder `out` (its leaderboard.json)."""
+    js = json.loads((Path(out) / "leaderboard.json").read_text())
+    return graph_runs.block(js.get("graph_runs") or [])
 
 
 def field_block(out: Path) -> str:
@@ -439,16 +455,73 @@ class GridFailed(SystemExit):
         self.timings = timings
 
 
-def _run_job(cl, threads: int | None = None, after=None) -> dict:
+SHARED_STAGES = ("local_metric.pt", "local_metric.json", "graph.npz")  # what an ablation run takes from the default run
+
+
+def _shares(tag: str, cl) -> Path | None:
+    """The default run whose local metric and graph the job's run takes (an ablation job: its run differs
+    only in value iteration, ABLATIONS), else None."""
+    return Path(cl.inverse_model).parent if tag in ABLATIONS and cl.inverse_model is not None else None
+
+
+def _stage_settings(config: dict) -> dict:
+    """What the shared stages depend on in a plan2vec.train config (its JSON form): the local metric's and
+    the graph's settings, the observations and the seed, without how they run (threads, device, progress)."""
+    def strip(d):
+        return {k: strip(v) if isinstance(v, dict) else v for k, v in d.items()
+                if k not in ("threads", "device", "progress")}
+    return strip({k: config.get(k) for k in ("local_metric", "graph", "obs", "seed")})
+
+
+def share_graph_run(main: Path, run: Path, config: dict) -> bool:
+    """Give `run` the local metric and graph of the finished run `main` (hard links, else copies, each
+    through a temporary name), so that its training skips those stages (plan2vec.train reuses a stage whose
+    file is in the run). `config`: the run's plan2vec.train config (JSON form); it must ask for the same
+    local metric and graph as main's config.json, from the same data set, so the files are what it would
+    train itself. Nothing is done when `main` is unfinished or was trained otherwise, or `run` already has
+    any of them; True when shared."""
+    import os
+    import shutil
+    main, run = Path(main), Path(run)
+    if (not (main / "summary.json").is_file() or not all((main / f).is_file() for f in SHARED_STAGES)
+            or any((run / f).exists() for f in SHARED_STAGES) or (run / "checkpoint.pt").exists()):
+        return False
+    try:
+        made = json.loads((main / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    if (_stage_settings(made.get("config") or {}) != _stage_settings(config)
+            or Path(made.get("data", "")).resolve() != Path(config.get("data", "")).resolve()):
+        print(f"[leaderboard] {run.name}: {main.name} was trained with other local-metric or graph settings "
+              "or data; it trains its own", flush=True)
+        return False
+    run.mkdir(parents=True, exist_ok=True)
+    for f in SHARED_STAGES:
+        tmp = run / f".{f}.tmp-{os.getpid()}"
+        try:
+            os.link(main / f, tmp)
+        except OSError:
+            shutil.copy2(main / f, tmp)
+        os.replace(tmp, run / f)
+    print(f"[leaderboard] {run.name}: local metric and graph of {main.name}", flush=True)
+    return True
+
+
+def _run_job(cl, threads: int | None = None, after=None, share: Path | None = None) -> dict:
     """prepare + evaluate one closed-loop job; returns its seconds per stage. As a Ray task: `threads`
     = its CPUs (torch threads, and those of a training it starts); `after` is the result of the job it
-    waited for (Ray passes it once that job is done) and is not used."""
+    waited for (Ray passes it once that job is done) and is not used. `share`: the default run whose local
+    metric and graph the job's run takes (share_graph_run)."""
     import dataclasses
 
     from eval.closed_loop import prepare
     from eval.evaluation import evaluate
 
     t0 = time.time()
+    if share is not None:
+        from eval.closed_loop import default_data, train_config
+        tc = train_config(cl, default_data(cl), Path(cl.run))
+        share_graph_run(share, cl.run, json.loads(to_json(dataclasses.asdict(tc))))
     if threads is not None:
         import os
 
@@ -512,7 +585,7 @@ def _run_grid_ray(cfg: LeaderboardConfig, jobs: list[tuple]) -> dict:
         refs = []
         for (task, seed, tag, cl), w in zip(jobs, _waits_for(jobs)):
             cl = dataclasses.replace(cl, results=Path(cl.results).resolve(), progress=False)
-            refs.append(job.remote(cl, cfg.job_cpus, None if w is None else refs[w]))
+            refs.append(job.remote(cl, cfg.job_cpus, None if w is None else refs[w], _shares(tag, cl)))
         label = {r: f"{t}/seed{s}{'-' + g if g else ''}" for r, (t, s, g, _) in zip(refs, jobs)}
         timings, failed, pending = {}, [], list(refs)
         while pending:
@@ -566,8 +639,11 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
                 specs.append((task, seed, CLEANUP, cfg.methods, clean, (),
                               {"cleanup": True, "cleanup_failures": cfg.cleanup_failures}))
     if cfg.ablations:
+        unknown = [t for t in cfg.ablation_tags if t not in ABLATIONS]
+        if unknown:
+            raise SystemExit(f"error: --ablation-tags {' '.join(unknown)}: unknown (known: {', '.join(ABLATIONS)})")
         for task in cfg.ablation_tasks:
-            for tag, args in ABLATIONS.items():
+            for tag, args in ((t, ABLATIONS[t]) for t in cfg.ablation_tags):
                 for seed in cfg.seeds:
                     specs.append((task, seed, tag, cfg.ablation_methods, cfg.ablation_servos, args, {}))
     skipped = set()
@@ -602,7 +678,7 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
     for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
         label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
         try:
-            secs = _run_job(cl, cfg.threads)
+            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl))
         except (SystemExit, Exception) as e:
             failed.append(f"{label}: {_last_line(e)}")
             print(f"[leaderboard] {label} FAILED: {e}", flush=True)
@@ -654,6 +730,7 @@ def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) ->
         if recs and "identity" in recs[0]:
             held[row_key(recs[0]) + (int(recs[0]["seed"]),)] = q
     new_keys: dict[tuple, Path] = {}
+    committed = []
     for p in sorted(Path(src).glob("*/*.jsonl")):
         recs = read_jsonl(p)
         if not recs or "identity" not in recs[0]:
@@ -674,6 +751,10 @@ def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) ->
             print(f"[leaderboard] {old} is replaced by {target.name} (the same row and seed, evaluated again)")
             old.unlink()
         written.append(write_jsonl_gz(target, compact_records(recs)))
+        committed.append(recs)
+    n = graph_runs.add(dst, committed)
+    if n:
+        print(f"[leaderboard] {n} graph runs' φ scores -> {Path(dst) / graph_runs.FILE}")
     return written
 
 
@@ -684,6 +765,10 @@ def main(argv=None) -> list[dict]:
     if cfg.commit_records is not None:
         files = commit_records(cfg.commit_records, RECORDS, cfg.allow_dirty)
         print(f"{len(files)} result files -> {RECORDS}")
+        cfg.results = RECORDS
+    if cfg.graph_runs:
+        recs = [read_jsonl(q) for q in sorted(RECORDS.glob("*/*.jsonl.gz"))]
+        print(f"{graph_runs.add(RECORDS, recs)} graph runs' φ scores added -> {RECORDS / graph_runs.FILE}")
         cfg.results = RECORDS
     if cfg.run:
         to_records = Path(cfg.results).resolve() == RECORDS.resolve()
@@ -707,6 +792,9 @@ def main(argv=None) -> list[dict]:
             print("README.md: its leaderboard summary block was rewritten")
         if field.DOC.is_file() and field.write_doc(field.DOC, field_block(cfg.out)):
             print("docs/POINTMAZE.md: its side-by-side block (OGBench's published rates and ours) was rewritten")
+        if graph_runs.DOC.is_file() and summary.write_block(graph_runs.DOC, graph_runs_block(cfg.out),
+                                                            graph_runs.START, graph_runs.END):
+            print("docs/PLAN2VEC_FIGURES.md: its block of φ's graph-planning scores and the ablation rows was rewritten")
     if cfg.html is not None:
         from eval.webpage import build_site
         print(f"web page -> {build_site(cfg.results, cfg.out, cfg.html, rows=rows)}")

@@ -149,14 +149,21 @@ def _check_trained(spec, folder: Path, ds, n: int = 4) -> None:
                                   f"{type(e).__name__}: {e}") from e
 
 
-def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
-    cfg = (models.config or {}).get("config", {})
-    sem = graph_run_semantic_config(cfg)
+def graph_run_files_hash(name: str, run_dir: Path) -> str:
+    """The content hash of a graph run's files behind representation `name` ('plan2vec': the local
+    metric, the graph, φ and its node latents; 'local-metric': the first two): the `files_hash` of its
+    result records' identity."""
     h = hashlib.sha256()
     for f in _GRAPH_RUN_FILES[name]:
         p = Path(run_dir) / f
         if p.exists():
             h.update(f.encode() + b"\0" + bytes.fromhex(content_digest(p)))
+    return h.hexdigest()[:16]
+
+
+def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
+    cfg = (models.config or {}).get("config", {})
+    sem = graph_run_semantic_config(cfg)
     summary = {}
     if (Path(run_dir) / "summary.json").exists():
         try:
@@ -168,7 +175,7 @@ def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
         if name == "plan2vec" else sum(v for k, v in secs.items() if k in ("local_metric", "graph"))
     return {"name": name, "source": "builtin (graph run: plan2vec.train)",
             "config_hash": hashlib.sha256(json.dumps(sem, sort_keys=True, default=str).encode()).hexdigest()[:12],
-            "config_diff": {}, "files_hash": h.hexdigest()[:16], "folder": str(run_dir),
+            "config_diff": {}, "files_hash": graph_run_files_hash(name, run_dir), "folder": str(run_dir),
             "seed": cfg.get("seed"), "code_version": (models.config or {}).get("code_version"),
             "train_seconds": round(float(train_s), 1) if secs else None,
             "torch_threads": (summary.get("machine") or {}).get("torch_threads"),

@@ -195,7 +195,7 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
     the run fails naming the job, with the finished jobs' timings kept."""
     ran = []
 
-    def fake_job(cl, threads=None, after=None):
+    def fake_job(cl, threads=None, after=None, share=None):
         ran.append((cl.task, cl.seed, cl.escape, cl.run.name, cl.servos))
         if cl.seed == 0:
             raise SystemExit("error: training plan2vec failed (exit 1)")
@@ -223,7 +223,7 @@ def test_local_grid_goes_on_past_a_failed_job(tmp_path, monkeypatch):
     assert [r[2] for r in ran] == [True]
     # --cleanup adds a pass on the same run with the graph clean-up
     seen = []
-    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: seen.append(cl) or {})
+    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None, share=None: seen.append(cl) or {})
     lb.run_grid(lb.LeaderboardConfig(run=True, tasks=("pointmass-cmaze",), seeds=(0,), ablations=False,
                                      escape_off=False, cleanup=True, cleanup_failures=3, root=tmp_path))
     assert [(c.cleanup, c.cleanup_failures, c.run.name, c.servos) for c in seen] == [
@@ -243,7 +243,7 @@ def test_the_default_grid_runs_every_task_at_its_own_data_size(tmp_path, monkeyp
     """The default --run covers the five tasks; the rope's data sets are 5000 frames (the task's
     grid_frames) and gt-greedy, which reads the agent's position, is skipped there with a note."""
     seen = []
-    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: seen.append(cl) or {})
+    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None, share=None: seen.append(cl) or {})
     lb.run_grid(lb.LeaderboardConfig(run=True, seeds=(0,), ablations=False, escape_off=False, root=tmp_path))
     assert [c.task for c in seen] == ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms", "rope"]
     by_task = {c.task: c for c in seen}
@@ -265,11 +265,18 @@ def test_the_default_grid_runs_every_task_at_its_own_data_size(tmp_path, monkeyp
 
 def test_no_main_runs_only_the_ablation_jobs(tmp_path, monkeypatch):
     ran = []
-    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None: ran.append((cl.seed, cl.train_args)) or {})
+    monkeypatch.setattr(lb, "_run_job", lambda cl, threads=None, after=None, share=None:
+                        ran.append((cl.seed, cl.train_args, cl.run.name, share)) or {})
     cfg = lb.LeaderboardConfig(run=True, main=False, seeds=(0,), root=tmp_path)
     timings = lb.run_grid(cfg)
     assert sorted(timings) == sorted(f"pointmass-cmaze/seed0-{t}" for t in lb.ABLATIONS)
-    assert [a for _, a in ran] == [" ".join(v) for v in lb.ABLATIONS.values()]
+    assert [a for _, a, _, _ in ran] == [" ".join(v) for v in lb.ABLATIONS.values()]
+    # each trains its own run, on the local metric and graph of the default run of its (task, seed)
+    main = tmp_path / "runs" / "pointmass-cmaze" / "main-n20000-s0"
+    assert [(r, s) for _, _, r, s in ran] == [(f"main-n20000-s0-{t}", main) for t in lb.ABLATIONS]
+    ran.clear()  # --ablation-tags: only those
+    lb.run_grid(lb.LeaderboardConfig(run=True, main=False, seeds=(1,), ablation_tags=("soft", "rgt"), root=tmp_path))
+    assert [r for _, _, r, _ in ran] == ["main-n20000-s1-soft", "main-n20000-s1-rgt"]
 
 
 def test_run_with_no_jobs_is_an_error(tmp_path):
@@ -330,6 +337,12 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
     from eval import field
     assert field.block_of(field.DOC.read_text()) == lb.field_block(tmp_path), \
         "docs/POINTMAZE.md's side-by-side block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
+    # docs/PLAN2VEC_FIGURES.md's block of φ's graph-planning scores beside the closed loop, byte for byte
+    from eval import graph_runs
+    assert summary.block_of(graph_runs.DOC.read_text(), graph_runs.START, graph_runs.END, "docs/PLAN2VEC_FIGURES.md") \
+        == lb.graph_runs_block(tmp_path), \
+        "docs/PLAN2VEC_FIGURES.md's graph-runs block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
+    assert "| pointmaze-large | 100k | default |" in lb.graph_runs_block(tmp_path)  # φ's score of a committed run
 
 
 def test_the_readme_block_is_replaced_between_its_markers_only(tmp_path):
