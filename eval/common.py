@@ -49,15 +49,20 @@ def _round_floats(x: Any, digits: int):
 
 # timings are noise below a few per cent: 3 significant digits for the per-episode timing summaries
 TIMING_DIGITS = {"plan_ms": 3, "localise_ms": 3, "servo_ms": 3, "plan_ms_episode": 3}
-DROPPED = ("config", "plan_ms_all")  # not committed: the run config (in the run folder) and every decision's time
+# not committed: the run config (in the run folder), every decision's time and the servo's time (no table reads it)
+DROPPED = ("config", "plan_ms_all", "servo_ms")
+TIMING_KEPT = ("mean", "median")  # of a per-decision timing summary, what the tables read (not its max)
 
 
 def compact_records(records: list[dict], digits: int = 6) -> list[dict]:
     """The committed form of one result file: DROPPED fields left out, floats rounded (`digits` significant digits; timings per
-    TIMING_DIGITS) and the fields every record shares written once, on a first `{"_common": {...}}` line.
+    TIMING_DIGITS, their summaries cut to TIMING_KEPT) and the fields every record shares written once, on a first `{"_common": {...}}` line.
     `read_jsonl` expands it back; about 3x smaller than the plain records gzipped."""
-    recs = [{k: _round_floats(v, TIMING_DIGITS.get(k, digits)) for k, v in r.items() if k not in DROPPED}
-            for r in records]
+    def keep(k, v):
+        if k in TIMING_DIGITS and isinstance(v, dict):
+            v = {a: b for a, b in v.items() if a in TIMING_KEPT}
+        return _round_floats(v, TIMING_DIGITS.get(k, digits))
+    recs = [{k: keep(k, v) for k, v in r.items() if k not in DROPPED} for r in records]
     if len(recs) < 2:
         return recs
     common = {k: v for k, v in recs[0].items() if all(k in r and r[k] == v for r in recs[1:])}

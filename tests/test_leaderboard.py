@@ -433,6 +433,9 @@ def test_committed_records_are_compact_and_give_the_same_rows(tmp_path):
     rng = np.random.default_rng(1)
     src = tmp_path / "results"
     recs = _records("pointmass-open", "dijkstra", "learned", 0, [True, False, True, True], rng)
+    for r in recs:  # the per-decision timing summaries as the closed loop writes them
+        r["plan_ms"] = {**r["plan_ms"], "median": 0.0123, "max": 0.0456}
+        r["servo_ms"] = {"mean": 0.3, "median": 0.3, "max": 0.9}
     write_jsonl(src / "pointmass-open" / "a.jsonl", recs)
     (out,) = commit_records(src, tmp_path / "rec")
     import gzip
@@ -442,10 +445,13 @@ def test_committed_records_are_compact_and_give_the_same_rows(tmp_path):
     back = read_jsonl(out)
     assert [r["episode"] for r in back] == [r["episode"] for r in recs]
     assert all("plan_ms_all" not in r and r["identity"] == o["identity"] for r, o in zip(back, recs))
+    # no table reads the servo's time or a timing's max: not committed; what the tables read is kept
+    assert all("servo_ms" not in r and set(r["plan_ms"]) == {"mean", "median"} for r in back)
     assert all(abs(r["spl"] - o["spl"]) <= 1e-5 * max(1.0, abs(o["spl"])) for r, o in zip(back, recs))
     a, b = aggregate(src, n_boot=200), aggregate(tmp_path / "rec", n_boot=200)
     assert [r["success"]["mean"] for r in a] == [r["success"]["mean"] for r in b] == [0.75]
     assert abs(a[0]["spl"]["mean"] - b[0]["spl"]["mean"]) < 1e-5
+    assert a[0]["plan_ms_median_per_decision"] == b[0]["plan_ms_median_per_decision"] == 0.0123
 
 
 def test_a_truncated_compressed_record_is_named(tmp_path):
