@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from collect.atomic import write_text as atomic_write_text  # noqa: E402
-from eval.leaderboard import ESCAPE_OFF, LeaderboardConfig, applies  # noqa: E402
+from eval.leaderboard import ABLATIONS, ESCAPE_OFF, LeaderboardConfig, applies  # noqa: E402
 
 OUT = ROOT / "leaderboard" / "timings"
 PASSES = (ESCAPE_OFF,)  # the passes the default grid runs after each default job (the clean-up is opt-in)
@@ -126,6 +126,7 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
         kept.append({"jobs": jobs, "total_s": r.get("total_s"), "cpu_count": r.get("cpu_count"),
                      "code_version": r.get("code_version"), "finished": r.get("finished"),
                      "threads": c.get("threads"), "methods": c.get("methods"), "servos": c.get("servos"),
+                     "ablation_methods": c.get("ablation_methods"),
                      "frames": c.get("frames"),
                      # evaluation processes; runs before eval/leaderboard.py recorded them evaluated in one
                      "eval_processes": _int_field(path, r, "eval_processes"),
@@ -166,13 +167,15 @@ def load(out: Path) -> list[dict]:
                    "methods": [], "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1,
                    "eval_cost_version": 1}
             j = jobs.setdefault(key, new)
+            # an ablation job evaluates the run's ablation methods (a run kept before they were: its methods)
+            methods = (r.get("ablation_methods") if tag in ABLATIONS else None) or r.get("methods") or []
             mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
-            if j["runs"] and (mine & held or not held and set(r.get("methods") or []) & set(j["methods"])):
+            if j["runs"] and (mine & held or not held and set(methods) & set(j["methods"])):
                 j = jobs[key] = new  # the job run again (a stage or a pass done twice)
             for k, v in parts.items():
                 j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
             j["total"] += total
-            j["methods"] += [m for m in r.get("methods") or [] if m not in j["methods"]]
+            j["methods"] += [m for m in methods if m not in j["methods"]]
             j["threads"].add(r.get("threads"))
             j["cpu_count"].add(r.get("cpu_count"))
             j["runs"] += 1

@@ -242,3 +242,21 @@ def test_jobs_of_two_data_set_sizes_are_two_jobs_named_by_size_and_only_the_defa
     # the projection is of the default grid: the maze's jobs are at other sizes than its grid_frames
     per, _ = gt.project(jobs, ("pointmass-open", "pointmaze-medium"), seeds=3)
     assert "pointmaze-medium" not in per and per["pointmass-open"]["stages"]["train"] == 100.0
+
+
+def test_an_ablation_job_counts_the_ablation_methods_it_evaluated_and_is_not_projected(gt, tmp_path):
+    """A run of ablation jobs names the grid's methods and its ablation methods; an ablation job evaluated
+    the latter. Its stages stay out of the task's projection (which is the default grid's)."""
+    out = tmp_path / "timings"
+    _timings(tmp_path / "a.json", {"pointmass-cmaze/seed0": {"train": 200.0, "total": 500.0},
+                                   "pointmass-cmaze/seed0-soft": {"train": 130.0, "total": 145.0}},
+             methods=("plan2vec/greedy", "dijkstra", "random"))
+    d = json.loads((tmp_path / "a.json").read_text())
+    d["runs"][0]["config"]["ablation_methods"] = ["plan2vec/greedy", "plan2vec/interp"]
+    (tmp_path / "a.json").write_text(json.dumps(d))
+    gt.keep(tmp_path / "a.json", out, "a")
+    by = {j["tag"]: j for j in gt.load(out)}
+    assert by["soft"]["methods"] == ["plan2vec/greedy", "plan2vec/interp"]
+    assert by["default"]["methods"] == ["plan2vec/greedy", "dijkstra", "random"]
+    per, _ = gt.project(gt.load(out), ("pointmass-cmaze",), seeds=3)
+    assert per["pointmass-cmaze"]["stages"]["train"] == 200.0  # the default job's, not the ablation's
