@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from collect.atomic import write_text as atomic_write_text  # noqa: E402
 from eval.closed_loop import AGENT_FIELDS, ClosedLoopConfig  # noqa: E402
-from eval.jobs import PLANNER_OPTIONAL, earlier_default_label, setting_diffs  # noqa: E402
+from eval.jobs import PLANNER_OPTIONAL, earlier_default_label, setting_diffs, variant_diffs  # noqa: E402
 from eval.common import compact_records, read_jsonl, write_jsonl_gz  # noqa: E402
 from eval.scoring import bootstrap_ci, episode_metric  # noqa: E402
 
@@ -175,6 +175,7 @@ def setting_label(rec: dict) -> str:
     optional = {k for ks in PLANNER_OPTIONAL.values() for k in ks}
     diff.update({k: v for k, v in (part.split("=", 1) for part in str(rec.get("ablation", "")).split("-") if "=" in part)
                  if k not in optional})
+    diff.update(variant_diffs(rec.get("variant")))  # a graph run trained otherwise (latent_dim=32, reward=gt, ...)
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "default"
 
 

@@ -243,19 +243,22 @@ def settings_label(label: str, agent: dict, planner_settings: dict | None = None
     return "-".join(parts + [f"{k}={v}" for k, v in sorted(diff.items())])
 
 
+# a graph run's defaults (plan2vec.train) of the settings a row's `variant` records
+VARIANT_DEFAULTS = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8, "obs": "image"}
+
+
+def variant_diffs(variant: dict | None) -> dict:
+    """The graph-run settings of a record's `variant` that differ from VARIANT_DEFAULTS."""
+    v = variant or {}
+    return {k: v[k] for k in VARIANT_DEFAULTS if v.get(k) not in (None, VARIANT_DEFAULTS[k])}
+
+
 def variant_label(models, representation, escape: bool = True, cleanup: bool = False) -> str:
     """The row's ablation label: graph-run settings that differ from the defaults (reward, value iteration,
     latent dim, observations), then the representation's non-default config fields."""
-    parts = []
-    v = getattr(models, "variant", None) or {}
-    if v.get("reward") not in (None, "binary"):
-        parts.append(f"r{v['reward']}")
-    if v.get("value_iteration") not in (None, "hard"):
-        parts.append(str(v["value_iteration"]))
-    if v.get("latent_dim") not in (None, 8):
-        parts.append(f"d{v['latent_dim']}")
-    if v.get("obs") not in (None, "image"):
-        parts.append(f"obs{v['obs']}")
+    d = variant_diffs(getattr(models, "variant", None))
+    parts = [f"{prefix}{d[k]}" for k, prefix in (("reward", "r"), ("value_iteration", ""), ("latent_dim", "d"),
+                                                  ("obs", "obs")) if k in d]
     if representation is not None:
         parts += [f"{k}={v}" for k, v in sorted((representation.identity.get("config_diff") or {}).items())]
     if not escape:

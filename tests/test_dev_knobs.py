@@ -74,12 +74,14 @@ def test_the_committed_dev_tables_rebuild_from_their_records(knobs):
     # the settings tables are named by their task (servo_follow.md is bench/servo_follow.py's, tested there)
     # leaderboard/dev/lrta: the LRTA* check on graph runs of its own (`--out leaderboard/dev/lrta`), and
     # leaderboard/dev/revisits the --avoid-revisits check (`--out leaderboard/dev/revisits`), and
-    # leaderboard/dev/revisit_rules its refinements on runs retrained on another machine
+    # leaderboard/dev/revisit_rules its refinements on runs retrained on another machine, and
+    # leaderboard/dev/latent_dim φ's latent dim (graph runs that retrain φ alone, rows labelled latent_dim=32)
     dev = ROOT / "leaderboard" / "dev"
-    tables = sorted(p for d in (dev, dev / "lrta", dev / "revisits", dev / "revisit_rules") for p in d.glob("*.md")
+    tables = sorted(p for d in (dev, dev / "lrta", dev / "revisits", dev / "revisit_rules", dev / "latent_dim")
+                    for p in d.glob("*.md")
                     if p.stem in sim.task_ids())
     assert tables, "no committed dev table"
-    assert {"lrta", "revisits", "revisit_rules"} <= {p.parent.name for p in tables}
+    assert {"lrta", "revisits", "revisit_rules", "latent_dim"} <= {p.parent.name for p in tables}
     for md in tables:
         text, rows = knobs.table(md.stem, n_boot=2000, out=md.parent)
         assert text == md.read_text(), f"{md} differs from its rebuild: python bench/dev_knobs.py --task {md.stem} --table-only"
