@@ -37,7 +37,8 @@ TABLE = ROOT / "leaderboard" / "scale" / "vi_budget.md"
 
 def run_variant(base: Path, name: str, args: list[str], seed: int = 0, threads: int = 2) -> dict:
     base = Path(base)
-    for f in ("local_metric.pt", "local_metric.json", "graph.npz", "config.json"):
+    from eval.leaderboard import SHARED_STAGES
+    for f in (*SHARED_STAGES, "config.json"):
         if not (base / f).exists():
             raise SystemExit(f"error: {base / f} is missing: --base must be a graph run with its local metric and graph")
     run = base.parent / name
@@ -45,7 +46,7 @@ def run_variant(base: Path, name: str, args: list[str], seed: int = 0, threads: 
         print(f"{run}: complete, reusing it")
     else:
         run.mkdir(parents=True, exist_ok=True)
-        for f in ("local_metric.pt", "local_metric.json", "graph.npz"):
+        for f in SHARED_STAGES:
             if not (run / f).exists():
                 shutil.copy2(base / f, run / f)
         data = json.loads((base / "config.json").read_text())["data"]
