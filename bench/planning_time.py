@@ -74,7 +74,7 @@ class PlanningTimeConfig:
     """graph sizes N (nodes; 20k: the closed loop's point-mass graphs are 18–20k nodes)"""
     k: int = 10
     """nearest neighbours per node (the graph is symmetrised, so degrees are ≥ k)"""
-    latent_dim: int = 8
+    latent_dim: int = 32
     """dimension of φ (plan2vec.train's default)"""
     embed_dim: int = 32
     """dimension of the local-metric embedding (localisation)"""

@@ -244,7 +244,7 @@ def settings_label(label: str, agent: dict, planner_settings: dict | None = None
 
 
 # a graph run's defaults (plan2vec.train) of the settings a row's `variant` records
-VARIANT_DEFAULTS = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8, "obs": "image"}
+VARIANT_DEFAULTS = {"reward": "binary", "value_iteration": "hard", "latent_dim": 32, "obs": "image"}
 
 
 def variant_diffs(variant: dict | None) -> dict:

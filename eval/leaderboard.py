@@ -57,6 +57,7 @@ ABLATIONS: dict[str, tuple[str, ...]] = {
     "rlocal_metric": ("--reward", "local_metric"),
     "soft": ("--variant", "soft"),
     "d2": ("--latent-dim", "2"),
+    "d8": ("--latent-dim", "8"),  # the earlier default
     "d16": ("--latent-dim", "16"),
 }
 
@@ -127,11 +128,11 @@ class LeaderboardConfig:
     cleanup_failures: int = 2
     """--run: the clean-up's failures per removed edge (`--cleanup-failures` of eval/closed_loop.py)"""
     ablations: bool = True
-    """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/16)"""
+    """--run: also the ablation runs (reward gt/local_metric, soft value iteration, latent dim 2/8/16)"""
     ablation_tasks: tuple[str, ...] = ("pointmass-cmaze",)
     """--run: tasks of the ablation rows"""
     ablation_tags: tuple[str, ...] = tuple(ABLATIONS)
-    """--run: which ablation rows (rgt, rlocal_metric: the reward; soft: soft value iteration; d2, d16: the
+    """--run: which ablation rows (rgt, rlocal_metric: the reward; soft: soft value iteration; d2, d8, d16: the
     latent dim). Each trains φ anew into main-n<frames>-s<seed>-<tag>, on the local metric and graph of the
     default run of its (task, seed) when that run has them (only value iteration differs)"""
     ablation_methods: tuple[str, ...] = ("plan2vec/greedy", "plan2vec/interp")

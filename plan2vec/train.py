@@ -1,7 +1,7 @@
 """Train Plan2Vec end to end: local metric → graph → global metric φ by the planning game.
 
     python -m plan2vec.train --data DIR --out RUN --reward binary|gt|local_metric --variant hard|soft \
-        --latent-dim 8 --seed 0 [--obs image|state] [--resume]
+        --latent-dim 32 --seed 0 [--obs image|state] [--resume]
 
 Stages (each skipped when its file is already in RUN): RUN/local_metric.pt (plan2vec.local_metric),
 RUN/graph.npz (plan2vec.graph), then value iteration for φ, which writes RUN/global_metric.pt,
@@ -120,8 +120,9 @@ class TrainConfig:
     """hop cost: 'binary' 1 per hop (0 at the goal), 'local_metric' the edge's f, 'gt' simulator state distance (a control)"""
     variant: Literal["hard", "soft"] = "hard"
     """'hard' Algorithm 2 (ε-greedy argmin); 'soft' Algorithm 3 (Boltzmann, temperature game.temperature)"""
-    latent_dim: int = 8
-    """d, the dimension of φ"""
+    latent_dim: int = 32
+    """d, the dimension of φ (32, chosen on the dev episodes: docs/PLAN2VEC_FIGURES.md, "Latent dimension";
+    8 before)"""
     seed: int = 0
     """seeds torch, numpy and the games (the local metric has its own seed, --local-metric.seed)"""
     obs: Literal["image", "state"] = "image"

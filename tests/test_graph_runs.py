@@ -20,7 +20,7 @@ def _run_folder(path: Path, success: float, seed: int = 0) -> Path:
         (path / f).write_bytes(f"{f} of {path.name}".encode())  # hashed byte for byte (they do not load)
     (path / "summary.json").write_text(json.dumps({
         "task": "pointmass-open", "n_frames": 20000, "n_nodes": 18000, "seed": seed, "reward": "binary",
-        "variant": "hard", "latent_dim": 8, "steps": 8000, "budget": {"hop_range": {"p99": 30}},
+        "variant": "hard", "latent_dim": 32, "steps": 8000, "budget": {"hop_range": {"p99": 30}},
         "seconds": {"value_iteration": 300.0},
         "graph_planning_success": {"success": success, "success_plain": success - 0.3, "success_slack": success + 0.01,
                                    "horizon": 50, "slack": 2.0, "n_pairs": 500},
@@ -41,7 +41,7 @@ def _p2v(tmp_path, name, seed, ablation, variant, files_hash, rng, n=40, p=0.8, 
 
 def test_the_table_sets_each_runs_phi_score_beside_its_closed_loop_row(tmp_path):
     rng = np.random.default_rng(3)
-    hard = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8}
+    hard = {"reward": "binary", "value_iteration": "hard", "latent_dim": 32}
     soft = {**hard, "value_iteration": "soft"}
     for seed in (0, 1):
         _p2v(tmp_path, f"d{seed}", seed, "default", hard, f"h{seed}", rng)
@@ -63,7 +63,7 @@ def test_the_table_sets_each_runs_phi_score_beside_its_closed_loop_row(tmp_path)
     assert text.startswith(graph_runs.START) and text.endswith(graph_runs.END)
     line = next(x for x in text.splitlines() if "| soft |" in x)
     s = by["soft"]["success"]
-    assert ("| pointmass-open | 20k | soft | binary | soft | 8 | 0,1 | 0.55 / – | 0.56 / – |" in line
+    assert ("| pointmass-open | 20k | soft | binary | soft | 32 | 0,1 | 0.55 / – | 0.56 / – |" in line
             and line.endswith(f"| {100 * s['mean']:.0f} [{100 * s['lo']:.0f}, {100 * s['hi']:.0f}] |")), line
 
 
@@ -71,7 +71,7 @@ def test_only_runs_whose_files_are_those_of_the_records_are_added_and_a_corrupt_
     rng = np.random.default_rng(4)
     run = _run_folder(tmp_path / "runs" / "main-n20000-s0", 0.93)
     fh = graph_run_files_hash("plan2vec", run)
-    hard = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8}
+    hard = {"reward": "binary", "value_iteration": "hard", "latent_dim": 32}
     good = _p2v(tmp_path, "a", 0, "default", hard, fh, rng, run=run)
     stale = _p2v(tmp_path, "b", 1, "default", hard, "0123456789abcdef", rng, run=run)  # a run retrained since
     gone = _p2v(tmp_path, "c", 2, "default", hard, "fedcba9876543210", rng, run=tmp_path / "nowhere")
