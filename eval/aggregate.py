@@ -23,9 +23,12 @@ def row_ablation(rec: dict) -> str:
     """The record's ablation label with its non-default closed-loop settings (`--min-separation 1.5`,
     `--dijkstra-weight hops`, ...) appended: one default row per (task, data-set size, method, servo), and a
     setting variant is an ablation row named by its setting (records written before the label carried the
-    settings get them here)."""
-    from eval.jobs import setting_diffs
+    settings get them here). Its graph-run parts are made anew from the record's `variant` under today's
+    defaults (eval.jobs.relabel_variant; only φ's methods carry φ's settings)."""
+    from eval.jobs import relabel_variant, setting_diffs
     label = rec.get("ablation", "default")
+    if "variant" in rec:  # its graph-run parts under today's defaults (a d = 8 record of φ is 'd8' since d = 32)
+        label = relabel_variant(label, rec["variant"], rec.get("representation") == "plan2vec")
     ident_planner = (rec.get("identity") or {}).get("planner") or {}
     planner = ident_planner.get("settings") or {}
     have = label.split("-")
@@ -163,14 +166,17 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
     Only rows of one protocol, episode set (test), servo and default settings are paired, on the seeds
     both have; per (seed, episode) the difference of the two outcomes, then the same hierarchical
     bootstrap as the rows (seeds, then episode ids jointly). 'ahead'/'behind' when the interval excludes 0."""
-    from eval.jobs import earlier_default_label
+    from eval.jobs import EARLIER_PHI, earlier_default_label, earlier_phi_labels
     by_key = by_key or load_results(results)
     want = tuple(pairs) if pairs is not None else tuple((a_method, b) for b in others)
     # a method with several rows (other representation configs) is compared row by row, never pooled; a
     # greedy planner's rows of its earlier default walk (eval.jobs.earlier_default_label) pair only with
     # rows of that walk ("earlier"), the current default's with the current ones; a planner without that
     # setting is the same under both
+    # rows of φ's earlier default (eval.jobs.EARLIER_PHI, 'd8') stand in for a φ method without a default row
+    # in a group, tagged and flagged "phi": "earlier"
     groups: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
+    stand_in: dict[tuple, dict[str, list[tuple[str, dict[int, list[dict]]]]]] = defaultdict(lambda: defaultdict(list))
     for key, by_seed in sorted(by_key.items(), key=lambda kv: str(kv[0])):
         task, method, sv, abl, cfg_hash, _, proto, fp, ep_set, frames, pairs = key
         if tier is not None and tier_of(task) != tier:
@@ -178,14 +184,26 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
         if sv != servo or ep_set != "test":
             continue
         earlier = earlier_default_label(_planner(by_seed))
+        phi = earlier_phi_labels(method, _planner(by_seed))
+        into = groups
         if abl == "default":
             rules = ("current",) if earlier else ("current", "earlier")
         elif earlier is not None and abl == earlier:
             rules = ("earlier",)
+        elif phi and abl == phi[0]:
+            rules, into = ("current",) if earlier else ("current", "earlier"), stand_in
+        elif len(phi) > 1 and abl == phi[1]:
+            rules, into = ("earlier",), stand_in
         else:
             continue
         for rule in rules:  # only rows of one servo version pair
-            groups[(task, proto, fp, frames, pairs, rule)][method].append((str(cfg_hash), by_seed))
+            into[(task, proto, fp, frames, pairs, rule)][method].append((str(cfg_hash), by_seed))
+    phi_earlier = set()  # (group, method) where φ's earlier default stands in
+    for g, methods in stand_in.items():
+        for method, got in methods.items():
+            if method not in groups.get(g, {}):
+                groups[g][method] = got
+                phi_earlier.add((g, method))
     versions = defaultdict(set)  # (task, frames): the servo versions of its rows
     for task, _, _, frames, k, _ in groups:
         versions[(task, frames)].add(k)
@@ -204,14 +222,20 @@ def comparisons(results: Path, n_boot: int = 2000, boot_seed: int = 0, a_method:
         # the earlier walk's tag goes on the greedy side (on a where both are: the summary finds b by name)
         walk = " (memoryless walk)" if rule == "earlier" else ""
         a_walk = walk if earlier_default_label(_planner(A)) else ""
-        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else "") + tag + a_walk,
-               "b": b + (f" (config {cb[:8]})" if several_b else "") + ("" if a_walk else walk),
+        g = (task, proto, fp, frames, k, rule)
+        phi_tag = f" (φ d = {EARLIER_PHI['latent_dim']})"
+        a_phi = phi_tag if (g, a_method) in phi_earlier else ""
+        b_phi = phi_tag if (g, b) in phi_earlier else ""
+        row = {"task": task, "a": a_method + (f" (config {ca[:8]})" if several_a else "") + tag + a_phi + a_walk,
+               "b": b + (f" (config {cb[:8]})" if several_b else "") + b_phi + ("" if a_walk else walk),
                "servo": servo, "seeds": seeds,
                "protocol_hash": proto, "data_frames": frames}
         if tag:  # only where a task holds rows of two servo versions (the others' JSON stays as it was)
             row["servo_pairs_k_max"] = k
         if walk:  # only for the earlier walk's pairs (the current ones' JSON stays as it was)
             row["revisits"] = "earlier"
+        if a_phi or b_phi:  # only where φ's earlier default stands in
+            row["phi"] = "earlier"
         for m in ("success", "spl"):
             diffs = []
             for sd in seeds:

@@ -184,6 +184,13 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
             collect(dc_replace(cc, grow_from=None), out=data, progress=cfg.progress)
         seconds["collect"] = round(time.time() - t, 1)
     run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None
+    if needs_run(cfg) and (run / "node_latents.npy").exists() and cfg.prepare:
+        from plan2vec.train import phi_stale_reason, set_phi_aside
+        reason = phi_stale_reason(run, train_config(cfg, data, run))  # φ trained under other settings
+        if reason:
+            dest = set_phi_aside(run)
+            print(f"[main job] {run}: φ was trained with {reason}; set aside in {dest}, training φ again on the "
+                  "run's local metric and graph", flush=True)
     if needs_run(cfg) and not (run / "node_latents.npy").exists():
         if not cfg.prepare:
             raise SystemExit(f"error: {run}: no trained run (train it, or drop --no-prepare)")

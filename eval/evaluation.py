@@ -393,8 +393,10 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
         key = short_hash(ident)
         base = {"identity": ident, "result_key": key, "task": cfg.task, "method": method.name,
                 "representation": method.representation, "planner": method.planner, "servo": servo,
-                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed, "ablation": settings_label(variant_label(models, rep, cfg.escape, cfg.cleanup), agent_settings(cfg),
-                                            ident["planner"]["settings"], method.planner),
+                "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed,
+                "ablation": settings_label(variant_label(models, rep, cfg.escape, cfg.cleanup,
+                                                         uses_phi=method.representation == "plan2vec"),
+                                           agent_settings(cfg), ident["planner"]["settings"], method.planner),
                 "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
                 "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],
                 "agent_key": agent_key(cfg), "agent": agent_settings(cfg),

@@ -95,8 +95,9 @@ def block(rows: list[dict], comps: list[dict], published: dict) -> str:
                                        f"{summary.frames_label(t.columns[j].frames)}: "
                                        f"{','.join(map(str, t.columns[j].seeds))}" for j in cols)
             + "." + (f" Not run yet: {', '.join(missing)}." if missing else "")]
-    if any(c is not None and (c.stale or c.earlier) for _, cells in t.rows + t.yardsticks for c in cells):
-        out[-1] += f" {summary.marks_legend(True)} (leaderboard/summary.md)."
+    shown = [c for _, cells in t.rows + t.yardsticks for c in cells if c is not None]
+    if any(c.stale or c.earlier or c.phi_earlier for c in shown):
+        out[-1] += f" {summary.marks_legend(True, any(c.phi_earlier for c in shown))} (leaderboard/summary.md)."
     out.append(END)
     return "\n".join(out)
 

@@ -234,6 +234,21 @@ def earlier_default_label(planner: str) -> str | None:
     return None if label == "default" else label
 
 
+# φ's settings of the earlier default (d = 8 until the switch to 32): a φ row with them stands in the
+# summary where the current default's row has not run yet, marked (eval.summary.PHI_EARLIER)
+EARLIER_PHI = {"latent_dim": 8}
+
+
+def earlier_phi_labels(method: str, planner: str | None) -> tuple[str, ...]:
+    """The ablation labels of `method`'s rows made under φ's earlier default (EARLIER_PHI): 'd8', then for a
+    greedy planner its earlier walk's 'd8-avoid_revisits=False'; () for a method without φ."""
+    if not method.startswith("plan2vec/"):
+        return ()
+    phi = relabel_variant("default", {**VARIANT_DEFAULTS, **EARLIER_PHI})
+    walk = earlier_default_label(planner) if planner else None
+    return (phi,) + ((f"{phi}-{walk}",) if walk else ())
+
+
 def settings_label(label: str, agent: dict, planner_settings: dict | None = None, planner: str | None = None) -> str:
     """`label` (a variant label, 'default' for none) with the differing settings appended ('k=v')."""
     diff = setting_diffs(agent, planner_settings, planner)
@@ -253,12 +268,47 @@ def variant_diffs(variant: dict | None) -> dict:
     return {k: v[k] for k in VARIANT_DEFAULTS if v.get(k) not in (None, VARIANT_DEFAULTS[k])}
 
 
-def variant_label(models, representation, escape: bool = True, cleanup: bool = False) -> str:
+# the graph-run settings that only φ (plan2vec's value iteration) uses; `obs` shapes the local metric and
+# the graph too, so every method of a run carries it
+PHI_SETTINGS = ("reward", "value_iteration", "latent_dim")
+_VARIANT_PREFIX = (("reward", "r"), ("value_iteration", ""), ("latent_dim", "d"), ("obs", "obs"))
+
+
+def variant_parts(variant: dict | None, uses_phi: bool = True) -> list[str]:
+    """The label parts of a run's `variant` under the current VARIANT_DEFAULTS ('rgt', 'soft', 'd8',
+    'obsstate'); with uses_phi=False only the settings every method of the run shares (`obs`)."""
+    d = variant_diffs(variant)
+    return [f"{prefix}{d[k]}" for k, prefix in _VARIANT_PREFIX
+            if k in d and (uses_phi or k not in PHI_SETTINGS)]
+
+
+def _variant_key(part: str) -> str | None:
+    """The graph-run setting one '-'-separated part of a label names (any value of it), or None."""
+    import re
+    if part in ("rbinary", "rgt", "rlocal_metric"):
+        return "reward"
+    if part in ("hard", "soft"):
+        return "value_iteration"
+    if part in ("obsimage", "obsstate"):
+        return "obs"
+    return "latent_dim" if re.fullmatch(r"d[0-9]+", part) else None
+
+
+def relabel_variant(label: str, variant: dict | None, uses_phi: bool = True) -> str:
+    """`label` with its graph-run variant parts made anew from `variant` under the current defaults: a
+    record labelled when another default held (φ's d = 8 before d = 32) gets the label a record of the same
+    settings gets today (its other parts, in their order, kept; so is a part of a setting `variant` lacks)."""
+    v = variant or {}
+    rest = [p for p in ([] if label == "default" else label.split("-")) if _variant_key(p) not in v]
+    return "-".join(variant_parts(v, uses_phi) + rest) or "default"
+
+
+def variant_label(models, representation, escape: bool = True, cleanup: bool = False,
+                  uses_phi: bool = True) -> str:
     """The row's ablation label: graph-run settings that differ from the defaults (reward, value iteration,
-    latent dim, observations), then the representation's non-default config fields."""
-    d = variant_diffs(getattr(models, "variant", None))
-    parts = [f"{prefix}{d[k]}" for k, prefix in (("reward", "r"), ("value_iteration", ""), ("latent_dim", "d"),
-                                                  ("obs", "obs")) if k in d]
+    latent dim, observations; only `obs` for a method that does not use φ, `uses_phi`), then the
+    representation's non-default config fields."""
+    parts = variant_parts(getattr(models, "variant", None), uses_phi)
     if representation is not None:
         parts += [f"{k}={v}" for k, v in sorted((representation.identity.get("config_diff") or {}).items())]
     if not escape:

@@ -28,11 +28,15 @@ YARDSTICK_NAMES = {"oracle": "oracle (planner on the true state graph)",
 STALE = "†"  # a learned-servo row whose inverse model was trained on pairs other than the task's default
 EARLIER = "‡"  # a greedy row of the earlier default walk (memoryless), shown where the current one has not run
 EARLIER_LEGEND = "the greedy walk of the earlier default (memoryless), due for a re-run"  # README and page
+PHI_EARLIER = "§"  # a φ row of its earlier default (d = 8), shown where the current default's has not run
+PHI_EARLIER_LEGEND = "φ of the earlier default d = 8, due for a re-run"
 
 
-def marks_legend(earlier: bool) -> str:
-    """The legend of the marks in README's and POINTMAZE's blocks: `STALE`'s, then `EARLIER`'s where shown."""
-    return f"{STALE}: its servo is due for a re-run" + (f"; {EARLIER}: {EARLIER_LEGEND}" if earlier else "")
+def marks_legend(earlier: bool, phi_earlier: bool = False) -> str:
+    """The legend of the marks in README's and POINTMAZE's blocks: `STALE`'s, then `EARLIER`'s and
+    `PHI_EARLIER`'s where shown."""
+    return (f"{STALE}: its servo is due for a re-run" + (f"; {EARLIER}: {EARLIER_LEGEND}" if earlier else "")
+            + (f"; {PHI_EARLIER}: {PHI_EARLIER_LEGEND}" if phi_earlier else ""))
 
 
 @dataclass
@@ -43,6 +47,8 @@ class Cell:
     stale: bool = False
     earlier: bool = False
     """the row is the greedy planner's earlier default walk (`EARLIER`), the current one has not run here"""
+    phi_earlier: bool = False
+    """the row is φ of its earlier default (`PHI_EARLIER`: d = 8), the current one has not run here"""
 
 
 @dataclass
@@ -81,18 +87,30 @@ def frames_label(n: int | None) -> str:
 
 
 def _default_learned(rows: list[dict]) -> list[dict]:
-    """The test, learned-servo, default rows; where a greedy method has none in a (task, data-set size), its
-    row of the earlier default walk instead (the ablation `eval.jobs.earlier_default_label`), flagged
-    `_earlier`: a re-run under the current default is due there."""
-    from eval.jobs import earlier_default_label
+    """The test, learned-servo, default rows; where a method has none in a (task, data-set size), its row of
+    an earlier default instead: a greedy planner's earlier walk (the ablation
+    `eval.jobs.earlier_default_label`, flagged `_earlier`), φ's earlier settings (`eval.jobs.EARLIER_PHI`,
+    'd8', flagged `_phi_earlier`), or both; the fewest earlier settings first. A re-run under the current
+    defaults is due there."""
+    from eval.jobs import earlier_default_label, earlier_phi_labels
 
     def col(r):
         return r["task"], (r.get("data_frames") or [None])[0], r["method"]
     test = [r for r in rows if r.get("episode_set", "test") == "test" and r["servo"] == "learned"]
     main = [r for r in test if r.get("ablation", "default") == "default"]
     have = {col(r) for r in main}
-    earlier = [r | {"_earlier": True} for r in test if col(r) not in have
-               and r.get("ablation") == earlier_default_label(r.get("planner"))]
+    stand_in: dict[tuple, list[tuple[int, dict]]] = {}
+    for r in test:
+        if col(r) in have:
+            continue
+        walk = earlier_default_label(r.get("planner"))
+        phi = earlier_phi_labels(r["method"], r.get("planner"))
+        ab = r.get("ablation")
+        flags = ({"_earlier": True} if ab == walk else {"_phi_earlier": True} if phi and ab == phi[0]
+                 else {"_earlier": True, "_phi_earlier": True} if len(phi) > 1 and ab == phi[1] else None)
+        if flags is not None:
+            stand_in.setdefault(col(r), []).append((len(flags), r | flags))
+    earlier = [r for c in stand_in.values() for n, r in c if n == min(m for m, _ in c)]
     return main + earlier
 
 
@@ -128,9 +146,10 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
                 if list(r["seeds"]) != c.seeds:
                     text += f" (seed{'s' if len(r['seeds']) > 1 else ''} {','.join(map(str, r['seeds']))})"
                 stale = servo_cell(r) != "learned"
-                earlier = bool(r.get("_earlier"))
-                cells.append(Cell(text + (STALE if stale else "") + (EARLIER if earlier else ""),
-                                  float(mean) if np.isfinite(mean) else None, stale=stale, earlier=earlier))
+                earlier, phi_earlier = bool(r.get("_earlier")), bool(r.get("_phi_earlier"))
+                cells.append(Cell(text + (STALE if stale else "") + (PHI_EARLIER if phi_earlier else "")
+                                  + (EARLIER if earlier else ""), float(mean) if np.isfinite(mean) else None,
+                                  stale=stale, earlier=earlier, phi_earlier=phi_earlier))
             grid[m] = cells
         learned = [m for m in methods if m not in YARDSTICKS]
         for j in range(len(t.columns)):
@@ -158,13 +177,14 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
                     k = x.get("servo_pairs_k_max")  # set only where a task holds two servo versions
                     return col_stale if k is None else k != default_k_max(task)
                 # the current servo's and the current greedy walk's comparison where there is one
-                v = min(cands, key=lambda x: (stale(x), x.get("revisits") == "earlier"))
+                v = min(cands, key=lambda x: (stale(x), x.get("revisits") == "earlier", x.get("phi") == "earlier"))
                 s = v["success"]
                 mark = STALE if stale(v) else ""
                 later = EARLIER if v.get("revisits") == "earlier" else ""
-                cells.append(Cell(f"{s['mean']:+.0f} [{s['lo']:+.0f}, {s['hi']:+.0f}] {v['verdict']}{mark}{later}",
+                phi = PHI_EARLIER if v.get("phi") == "earlier" else ""
+                cells.append(Cell(f"{s['mean']:+.0f} [{s['lo']:+.0f}, {s['hi']:+.0f}] {v['verdict']}{mark}{phi}{later}",
                                   float(s["mean"]), bold=v["verdict"] in ("ahead", "behind"), stale=bool(mark),
-                                  earlier=bool(later)))
+                                  earlier=bool(later), phi_earlier=bool(phi)))
             t.verdicts.append((b, cells))
     return out
 
@@ -172,6 +192,12 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
 def any_earlier(ts: list[Tier]) -> bool:
     """Whether a cell shows the greedy walk of the earlier default (the legend then explains `EARLIER`)."""
     return any(c is not None and c.earlier for t in ts for _, cells in t.rows + t.yardsticks + t.verdicts
+               for c in cells)
+
+
+def any_phi_earlier(ts: list[Tier]) -> bool:
+    """Whether a cell shows φ of its earlier default (the legend then explains `PHI_EARLIER`)."""
+    return any(c is not None and c.phi_earlier for t in ts for _, cells in t.rows + t.yardsticks + t.verdicts
                for c in cells)
 
 
@@ -207,7 +233,10 @@ def markdown(rows: list[dict], comps: list[dict], meta: dict) -> str:
            "(a re-run is due; docs/EVAL.md, 'Inverse model'). " + (
                f"{EARLIER}: a greedy planner's earlier default walk, memoryless (`avoid_revisits=False`), where the "
                "current one, which avoids revisits, has not run yet (a re-run is due; docs/EVAL.md, 'Settings'); "
-               "its verdicts pair it with rows of the same walk. " if any_earlier(ts) else "") +
+               "its verdicts pair it with rows of the same walk. " if any_earlier(ts) else "") + (
+               f"{PHI_EARLIER}: φ of its earlier default (d = 8, `eval.jobs.EARLIER_PHI`; the row `d8`) where the "
+               "current default (d = 32) has not run yet (a re-run is due; docs/PLAN2VEC_FIGURES.md, 'Latent "
+               "dimension'). " if any_phi_earlier(ts) else "") +
            "Every row, both servos and the ablations: "
            "[leaderboard.md](leaderboard.md); the paired differences in full: [comparisons.md](comparisons.md).", ""]
     for t in ts:
@@ -236,7 +265,8 @@ def readme_block(rows: list[dict], comps: list[dict]) -> str:
     def short(c: Cell | None) -> str:
         if c is None or c.mean is None:
             return "–"
-        s = f"{100 * c.mean:.0f}" + (STALE if c.stale else "") + (EARLIER if c.earlier else "")
+        s = (f"{100 * c.mean:.0f}" + (STALE if c.stale else "") + (PHI_EARLIER if c.phi_earlier else "")
+             + (EARLIER if c.earlier else ""))
         return f"**{s}**" if c.bold else s
 
     def line(name: str, part: str) -> str:
@@ -254,7 +284,7 @@ def readme_block(rows: list[dict], comps: list[dict]) -> str:
     out.append("| *yardsticks* |" + " |" * len(heads))
     out += [line(m, "yardsticks") for m in yard]
     out += ["", "Test episodes, learned servo, default settings, mean over seeds; **bold**: the best row that learns "
-            f"from the images, per column; {marks_legend(any_earlier(ts))}. Intervals, seeds and the paired "
+            f"from the images, per column; {marks_legend(any_earlier(ts), any_phi_earlier(ts))}. Intervals, seeds and the paired "
             "verdicts: [leaderboard/summary.md](leaderboard/summary.md).", END]
     return "\n".join(out)
 

@@ -246,7 +246,9 @@ def _summary_html(tiers: list) -> list[str]:
            'the default settings, mean [95% interval]. <strong>Bold</strong>: the best row that learns from the '
            f'images, per column; {e(summary.STALE)}: its servo is due for a re-run' +
            (f'; {e(summary.EARLIER)}: {e(summary.EARLIER_LEGEND)}'
-            if summary.any_earlier(tiers) else '') + '. Click a header to sort, a cell to open its task.</p>']
+            if summary.any_earlier(tiers) else '') +
+           (f'; {e(summary.PHI_EARLIER)}: {e(summary.PHI_EARLIER_LEGEND)}'
+            if summary.any_phi_earlier(tiers) else '') + '. Click a header to sort, a cell to open its task.</p>']
     for t in tiers:
         out.append(f'<h3>{e(t.title)}</h3>')
         for kind, body, yard in (("success", t.rows, t.yardsticks), ("verdicts", t.verdicts, [])):

@@ -558,6 +558,49 @@ class _TensorBoard:
             self.w.close()
 
 
+# the files of value iteration's stage (φ): what a run of other φ settings sets aside before φ is trained anew
+PHI_FILES = ("global_metric.pt", "checkpoint.pt", "node_latents.npy", "log.csv", "summary.json", "figures",
+             "tensorboard")
+PHI_SETTINGS = ("reward", "variant", "latent_dim")  # TrainConfig fields only φ's stage reads
+
+
+def phi_stale_reason(out: Path, cfg: TrainConfig) -> str | None:
+    """Why the φ in run folder `out` is not the one `cfg` trains ('latent_dim 8, not 32'), or None when it
+    is (or there is none). A run whose observations differ is another run altogether: an error names it."""
+    p = Path(out) / "config.json"
+    if not (Path(out) / "node_latents.npy").exists() or not p.exists():
+        return None
+    try:
+        old = json.loads(p.read_text())["config"]
+    except (ValueError, KeyError) as e:
+        raise SystemExit(f"error: {p}: not a run's config.json ({e})") from e
+    if old.get("obs", "image") != cfg.obs:
+        raise SystemExit(f"error: {out} was trained on obs={old.get('obs')!r}, not {cfg.obs!r}: choose another --out")
+    diff = [f"{k} {old.get(k)}, not {getattr(cfg, k)}" for k in PHI_SETTINGS if old.get(k) != getattr(cfg, k)]
+    return "; ".join(diff) or None
+
+
+def set_phi_aside(out: Path) -> Path:
+    """Move φ's stage files of run `out` (and a copy of its config.json) into out/earlier/<settings>/ (a
+    fresh name if taken), so φ trains anew on the run's local metric and graph; returns that folder."""
+    import shutil
+    out = Path(out)
+    old = json.loads((out / "config.json").read_text())["config"]
+    name = "-".join(f"{k}={old.get(k)}" for k in PHI_SETTINGS)
+    dest, k = out / "earlier" / name, 1
+    while dest.exists() or dest.with_name(dest.name + ".tmp").exists():  # a .tmp: a move cut off, kept as it is
+        k += 1
+        dest = out / "earlier" / f"{name}-{k}"
+    tmp = dest.with_name(dest.name + ".tmp")
+    tmp.mkdir(parents=True)
+    shutil.copy2(out / "config.json", tmp / "config.json")
+    for f in PHI_FILES:
+        if (out / f).exists():
+            os.replace(out / f, tmp / f)  # one file system: renames, nothing copied or lost
+    os.replace(tmp, dest)
+    return dest
+
+
 def train(cfg: TrainConfig) -> dict:
     """Run (or resume) the whole pipeline into cfg.out; returns the summary dict."""
     from tqdm import tqdm

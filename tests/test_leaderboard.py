@@ -342,7 +342,7 @@ def test_the_committed_leaderboard_rebuilds_from_the_committed_records(tmp_path)
     assert summary.block_of(graph_runs.DOC.read_text(), graph_runs.START, graph_runs.END, "docs/PLAN2VEC_FIGURES.md") \
         == lb.graph_runs_block(tmp_path), \
         "docs/PLAN2VEC_FIGURES.md's graph-runs block differs from a rebuild: run `python eval/leaderboard.py` and commit it"
-    assert "| pointmaze-large | 100k | default |" in lb.graph_runs_block(tmp_path)  # φ's score of a committed run
+    assert "| pointmaze-large | 100k |" in lb.graph_runs_block(tmp_path)  # φ's score of a committed run
 
 
 def test_the_readme_block_is_replaced_between_its_markers_only(tmp_path):
@@ -628,6 +628,82 @@ def test_a_greedy_row_of_the_earlier_walk_is_an_ablation_the_summary_shows_marke
     assert cells["hilp/greedy"][0].earlier
     verdicts = {b: c[0] for b, c in tier.verdicts}
     assert not verdicts["dijkstra"].earlier and verdicts["hilp/greedy"].earlier
+
+
+def test_committed_records_keep_their_labels_under_the_defaults_they_were_made_with():
+    """Labels are made anew from each record's `variant` under today's defaults (eval.jobs.relabel_variant);
+    under the defaults of their time (d = 8) every committed record keeps the label it was written with."""
+    from unittest import mock
+    from eval import jobs
+    from eval.common import read_jsonl
+    from eval.leaderboard import RECORDS
+    n = 0
+    with mock.patch.dict(jobs.VARIANT_DEFAULTS, latent_dim=8):
+        for p in sorted(RECORDS.glob("*/*.jsonl.gz")):
+            for r in read_jsonl(p)[:1]:  # one identity per file
+                if "variant" in r:
+                    n += 1
+                    assert jobs.relabel_variant(r["ablation"], r["variant"], r["representation"] == "plan2vec") \
+                        == r["ablation"], p
+    assert n > 100
+    # under d = 32 the φ rows of d = 8 say so, the methods without φ do not
+    v8 = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8, "obs": "image"}
+    assert jobs.relabel_variant("escape-off-avoid_revisits=False", v8) == "d8-escape-off-avoid_revisits=False"
+    assert jobs.relabel_variant("soft", {**v8, "value_iteration": "soft"}) == "soft-d8"
+    assert jobs.relabel_variant("d16", {**v8, "latent_dim": 16}) == "d16"
+    assert jobs.relabel_variant("default", {**v8, "latent_dim": 32}) == "default"
+    assert jobs.relabel_variant("default", v8, uses_phi=False) == "default"
+    assert jobs.relabel_variant("obsstate", {**v8, "obs": "state"}, uses_phi=False) == "obsstate"
+    assert jobs.earlier_phi_labels("plan2vec/greedy", "greedy") == ("d8", "d8-avoid_revisits=False")
+    assert jobs.earlier_phi_labels("plan2vec/interp", "interp") == ("d8",)
+    assert jobs.earlier_phi_labels("dijkstra", "dijkstra") == ()
+
+
+def test_the_train_default_of_phis_dim_is_the_grids(tmp_path):
+    from eval.jobs import VARIANT_DEFAULTS
+    from plan2vec.train import TrainConfig
+    t = TrainConfig(data=tmp_path, out=tmp_path)
+    assert (VARIANT_DEFAULTS["latent_dim"], VARIANT_DEFAULTS["reward"], VARIANT_DEFAULTS["value_iteration"],
+            VARIANT_DEFAULTS["obs"]) == (t.latent_dim, t.reward, t.variant, t.obs)
+
+
+def test_a_phi_row_of_the_earlier_dim_stands_in_marked_until_the_current_default_runs(tmp_path):
+    """φ's d = 8 rows (the default before d = 32) are the ablation row 'd8'; the summary shows one, marked §,
+    where the method has no default row, and its verdicts pair it with the same graph's baselines."""
+    from eval import summary
+    from eval.leaderboard import aggregate, comparisons
+    rng = np.random.default_rng(1)
+    v8 = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8, "obs": "image"}
+    d = tmp_path / "pointmaze-medium"
+    for seed in (0, 1):
+        for name, method, ok in (("p2v", "plan2vec/greedy", [True] * 15 + [False] * 5),
+                                 ("dij", "dijkstra", [True] * 20)):
+            write_jsonl(d / f"{name}{seed}.jsonl",
+                        [{**r, "variant": v8} for r in _records("pointmaze-medium", method, "learned", seed, ok, rng)])
+    rows = aggregate(tmp_path, n_boot=200)
+    assert {(r["method"], r["ablation"]) for r in rows} == {("plan2vec/greedy", "d8"), ("dijkstra", "default")}
+    comps = comparisons(tmp_path, n_boot=200)
+    got = {(c["a"], c["b"]): (c["success"]["mean"], c.get("phi")) for c in comps}
+    assert got == {("plan2vec/greedy (φ d = 8)", "dijkstra"): (-25.0, "earlier")}
+    (tier,) = summary.tiers(rows, comps)
+    cell = dict(tier.rows)["plan2vec/greedy"][0]
+    assert cell.phi_earlier and not cell.earlier and cell.text == "75 [" + cell.text[4:-1] + summary.PHI_EARLIER
+    assert dict(tier.verdicts)["dijkstra"][0].phi_earlier
+    assert summary.PHI_EARLIER_LEGEND in summary.readme_block(rows, comps)
+    # the re-run at d = 32: the default row, unmarked; the d8 row stays as an ablation
+    for seed in (0, 1):
+        write_jsonl(d / f"p2v-new{seed}.jsonl",
+                    [{**r, "variant": {**v8, "latent_dim": 32}}
+                     for r in _records("pointmaze-medium", "plan2vec/greedy", "learned", seed, [True] * 20, rng,
+                                       config_hash="c32")])
+    rows = aggregate(tmp_path, n_boot=200)
+    comps = comparisons(tmp_path, n_boot=200)
+    assert {(c["a"], c["b"]): c["success"]["mean"] for c in comps} == {("plan2vec/greedy", "dijkstra"): 0.0}
+    (tier,) = summary.tiers(rows, comps)
+    cell = dict(tier.rows)["plan2vec/greedy"][0]
+    assert cell.text == "100 [100, 100]" and not cell.phi_earlier
+    assert summary.PHI_EARLIER_LEGEND not in summary.readme_block(rows, comps)
+    assert ("plan2vec/greedy", "d8") in {(r["method"], r["ablation"]) for r in rows}
 
 
 def test_success_against_frames_takes_each_tasks_default_learned_rows_of_one_size_and_needs_two_sizes(tmp_path):

@@ -266,6 +266,31 @@ def test_cli_resume_continues_the_step_count(small_ds, tmp_path):
     assert json.loads((run / "summary.json").read_text())["steps"] == 80
 
 
+def test_a_phi_of_other_settings_is_set_aside_and_trained_anew_on_the_same_graph(small_ds, tmp_path):
+    """A run folder whose φ was trained with another latent dim (an earlier default) is named stale; its φ
+    files move to earlier/<settings>/ whole, and φ trains anew on the run's own local metric and graph."""
+    from plan2vec.train import TrainConfig, phi_stale_reason, set_phi_aside
+    run = tmp_path / "run"
+    base = ["--data", small_ds.root, "--out", run, "--obs", "state", "--vi.updates", "20", *TINY]
+    _cli(base + ["--latent-dim", "3"])
+    lm, graph = (run / "local_metric.pt").read_bytes(), (run / "graph.npz").read_bytes()
+    cfg = TrainConfig(data=small_ds.root, out=run, obs="state", latent_dim=4)
+    assert phi_stale_reason(run, cfg) == "latent_dim 3, not 4"
+    assert phi_stale_reason(run, TrainConfig(data=small_ds.root, out=run, obs="state", latent_dim=3)) is None
+    with pytest.raises(SystemExit, match=r"trained on obs='state', not 'image'"):
+        phi_stale_reason(run, TrainConfig(data=small_ds.root, out=run, latent_dim=3))
+    dest = set_phi_aside(run)
+    assert dest == run / "earlier" / "reward=binary-variant=hard-latent_dim=3"
+    assert np.load(dest / "node_latents.npy").shape[1] == 3 and (dest / "global_metric.pt").exists()
+    assert json.loads((dest / "config.json").read_text())["config"]["latent_dim"] == 3
+    assert not (run / "node_latents.npy").exists() and not (run / "checkpoint.pt").exists()
+    assert phi_stale_reason(run, cfg) is None  # nothing to be stale
+    _cli(base + ["--latent-dim", "4"])  # no --resume needed: the checkpoint went with the rest
+    assert np.load(run / "node_latents.npy").shape[1] == 4
+    assert (run / "local_metric.pt").read_bytes() == lm and (run / "graph.npz").read_bytes() == graph
+    assert set_phi_aside(run) == run / "earlier" / "reward=binary-variant=hard-latent_dim=4"
+
+
 @pytest.mark.parametrize("task", ["pointmass-open", "pointmass-cmaze", "pointmass-ring", "pointmass-fourrooms"])
 def test_value_map_goals_lie_in_free_space(task):
     """The value-map figure renders its 3 × 3 goals as states: each must be a free position (the ring's
