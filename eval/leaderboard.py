@@ -720,16 +720,50 @@ def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardCo
     return out
 
 
+def _graph_hash(rec: dict) -> str | None:
+    return ((rec.get("identity") or {}).get("graph") or {}).get("files_hash")
+
+
+GRAPH_RUN_REPS = ("plan2vec", "local-metric")  # representations a graph run trains (their config hash is the run's)
+
+
+def _phi_key(rec: dict) -> tuple:
+    """A graph-run record's row and seed without the run's settings (config hash, protocol hash)."""
+    k = row_key(rec)
+    return (k[0], k[1], k[2], k[3], k[5], k[7], k[8], k[9], k[10], int(rec["seed"]))
+
+
+def _earlier_run_key(rec: dict) -> tuple | None:
+    """For a record of a graph run's representation (GRAPH_RUN_REPS), the `_phi_key` that a re-run of its row
+    and seed under today's defaults has (a φ row of the earlier default, 'd8…', loses its 'd8'); None for
+    any other record."""
+    from eval.jobs import earlier_phi_labels
+    if rec.get("representation") not in GRAPH_RUN_REPS:
+        return None
+    labels = earlier_phi_labels(rec["method"], rec.get("planner"))
+    label = row_ablation(rec)
+    k = _phi_key(rec)
+    if labels and (label == labels[0] or label.startswith(labels[0] + "-")):
+        k = k[:3] + (label[len(labels[0]) + 1:] or "default",) + k[4:]
+    return k
+
+
 def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) -> list[Path]:
     """Copy every result file under `src` (results/<task>/*.jsonl) into `dst` as <task>/<stem>.jsonl.gz
     (deterministic gzip); returns the files written. Records of a dirty tree need allow_dirty. A new
     result of a row and seed that `dst` already holds under another name (the seed evaluated again: a
-    retrained graph or servo has another identity hash) replaces it: the older file is removed."""
-    written, held = [], {}
+    retrained graph or servo has another identity hash) replaces it: the older file is removed. So does a
+    record of a graph run's representation (plan2vec, local-metric: their config hash is the run's) replace
+    the same row and seed made on an earlier graph run, a φ row of the earlier default included
+    (eval.jobs.EARLIER_PHI, the rows labelled 'd8'); one on the same graph stays (that graph's ablation row)."""
+    written, held, held_phi = [], {}, {}
     for q in sorted(Path(dst).glob("*/*.jsonl.gz")):
         recs = read_jsonl(q)
         if recs and "identity" in recs[0]:
             held[row_key(recs[0]) + (int(recs[0]["seed"]),)] = q
+            earlier = _earlier_run_key(recs[0])
+            if earlier is not None:
+                held_phi.setdefault(earlier, []).append((q, _graph_hash(recs[0])))
     new_keys: dict[tuple, Path] = {}
     committed = []
     for p in sorted(Path(src).glob("*/*.jsonl")):
@@ -751,6 +785,11 @@ def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) ->
         if old is not None and old != target and old.exists():
             print(f"[leaderboard] {old} is replaced by {target.name} (the same row and seed, evaluated again)")
             old.unlink()
+        for q, graph in held_phi.get(_phi_key(recs[0]), []) if recs[0].get("representation") in GRAPH_RUN_REPS else []:
+            if q.exists() and q != target and graph != _graph_hash(recs[0]):  # the same graph: an ablation row stays
+                print(f"[leaderboard] {q} (the same row and seed on an earlier graph run) is replaced by "
+                      f"{target.name}")
+                q.unlink()
         written.append(write_jsonl_gz(target, compact_records(recs)))
         committed.append(recs)
     n = graph_runs.add(dst, committed)

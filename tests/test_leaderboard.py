@@ -425,6 +425,44 @@ def test_commit_records_compresses_deterministically_and_refuses_dirty_code(tmp_
         commit_records(again, tmp_path / "r1")
 
 
+def test_a_phi_record_of_todays_default_retires_the_earlier_defaults_on_another_graph_only(tmp_path):
+    """φ at d = 32 replaces the same row and seed made at d = 8 (the row 'd8') on an earlier graph; a d8 row
+    on the same graph as the new one is that graph's ablation and stays."""
+    from eval.leaderboard import commit_records
+    rng = np.random.default_rng(2)
+    v8 = {"reward": "binary", "value_iteration": "hard", "latent_dim": 8, "obs": "image"}
+
+    def p2v(seed, latent_dim, graph, config_hash, label="default"):
+        recs = _records("pointmaze-medium", "plan2vec/greedy", "learned", seed, [True, False], rng,
+                        config_hash=config_hash, ablation=label)
+        ident = {**recs[0]["identity"], "graph": {"files_hash": graph}}
+        return [{**r, "identity": ident, "variant": {**v8, "latent_dim": latent_dim}} for r in recs]
+    dst = tmp_path / "records"
+    write_jsonl(dst / "src0" / "pointmaze-medium" / "old0.jsonl", p2v(0, 8, "g_old", "c8"))
+    write_jsonl(dst / "src0" / "pointmaze-medium" / "old1.jsonl", p2v(1, 8, "g_new", "c8"))
+    write_jsonl(dst / "src0" / "pointmaze-medium" / "dij0.jsonl",
+                _records("pointmaze-medium", "dijkstra", "learned", 0, [True], rng))
+    commit_records(dst / "src0", dst)
+    src = tmp_path / "results"
+    for seed in (0, 1):
+        write_jsonl(src / "pointmaze-medium" / f"new{seed}.jsonl", p2v(seed, 32, "g_new", "c32"))
+    commit_records(src, dst)
+    assert sorted(p.name for p in (dst / "pointmaze-medium").iterdir()) == [
+        "dij0.jsonl.gz", "new0.jsonl.gz", "new1.jsonl.gz", "old1.jsonl.gz"]
+    labels = {(r["ablation"], tuple(r["seeds"])) for r in lb.aggregate(dst, n_boot=50)
+              if r["method"] == "plan2vec/greedy"}
+    assert labels == {("default", (0, 1)), ("d8", (1,))}
+    # local-metric/greedy (its config hash is the graph run's) re-run on a new graph replaces its row and seed
+    lm = lambda graph, ch: [{**r, "identity": {**r["identity"], "graph": {"files_hash": graph}}}
+                            for r in _records("pointmaze-medium", "local-metric/greedy", "learned", 0, [False], rng,
+                                              config_hash=ch)]
+    write_jsonl(dst / "src1" / "pointmaze-medium" / "lm-old.jsonl", lm("g_old", "c8"))
+    commit_records(dst / "src1", dst)
+    write_jsonl(src / "pointmaze-medium" / "lm-new.jsonl", lm("g_new", "c32"))
+    commit_records(src, dst)
+    assert sorted(p.name for p in (dst / "pointmaze-medium").iterdir() if p.name.startswith("lm")) == ["lm-new.jsonl.gz"]
+
+
 def test_committed_records_are_compact_and_give_the_same_rows(tmp_path):
     """Committed files write shared fields once and leave out per-decision times; read back, every record
     has its fields (floats to 6 significant digits) and the rows' success/SPL are the results' own."""
@@ -638,11 +676,12 @@ def test_committed_records_keep_their_labels_under_the_defaults_they_were_made_w
     from eval.common import read_jsonl
     from eval.leaderboard import RECORDS
     n = 0
-    with mock.patch.dict(jobs.VARIANT_DEFAULTS, latent_dim=8):
-        for p in sorted(RECORDS.glob("*/*.jsonl.gz")):
-            for r in read_jsonl(p)[:1]:  # one identity per file
-                if "variant" in r:
-                    n += 1
+    for p in sorted(RECORDS.glob("*/*.jsonl.gz")):
+        for r in read_jsonl(p)[:1]:  # one identity per file
+            if "variant" in r:
+                n += 1
+                # no φ of d = 32 ran before d = 32 was the default, and none of d = 8 after
+                with mock.patch.dict(jobs.VARIANT_DEFAULTS, latent_dim=32 if r["variant"].get("latent_dim") == 32 else 8):
                     assert jobs.relabel_variant(r["ablation"], r["variant"], r["representation"] == "plan2vec") \
                         == r["ablation"], p
     assert n > 100
