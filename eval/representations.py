@@ -161,9 +161,14 @@ def graph_run_files_hash(name: str, run_dir: Path) -> str:
     return h.hexdigest()[:16]
 
 
+# φ's settings as they stood when local-metric's config hash was first taken: the hash of local-metric (the
+# graph run's encoder, which φ's value iteration does not touch) is taken with them, whatever φ's are
+_PHI_NEUTRAL = {"reward": "binary", "variant": "hard", "latent_dim": 8}
+
+
 def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
     cfg = (models.config or {}).get("config", {})
-    sem = graph_run_semantic_config(cfg)
+    sem = graph_run_semantic_config(cfg if name == "plan2vec" else {**cfg, **_PHI_NEUTRAL})
     summary = {}
     if (Path(run_dir) / "summary.json").exists():
         try:

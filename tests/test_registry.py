@@ -245,6 +245,23 @@ def test_graph_run_config_hash_leaves_out_seeds_and_run_settings():
     assert graph_run_semantic_config(a)["local_metric"] == {"steps": 1500}
 
 
+def test_local_metrics_config_hash_leaves_out_phis_settings_and_plan2vecs_keeps_them(tmp_path):
+    """local-metric (the graph run's encoder) is one row whatever φ's latent dim, reward or value iteration;
+    its hash is the one it had when φ's d was 8, so rows made before and after d = 32 pool."""
+    from types import SimpleNamespace
+
+    from eval.representations import _graph_run_identity
+    base = {"seed": 0, "reward": "binary", "variant": "hard", "latent_dim": 8, "local_metric": {"steps": 1500}}
+    ids = {}
+    for name in ("local-metric", "plan2vec"):
+        for d in (8, 32):
+            models = SimpleNamespace(config={"config": {**base, "latent_dim": d}})
+            ids[name, d] = _graph_run_identity(name, tmp_path, models)["config_hash"]
+    assert ids["local-metric", 8] == ids["local-metric", 32] == ids["plan2vec", 8] != ids["plan2vec", 32]
+    other = SimpleNamespace(config={"config": {**base, "local_metric": {"steps": 500}}})
+    assert _graph_run_identity("local-metric", tmp_path, other)["config_hash"] != ids["local-metric", 8]
+
+
 def test_content_digest_reads_contents_falls_back_to_bytes_and_sees_a_replaced_file(tmp_path):
     import os
 
