@@ -83,7 +83,8 @@ def run_one(a: Args, task: str, reward: str, variant: str, first: Path | None) -
         shutil.rmtree(run)
     run.mkdir(parents=True)
     if shared:  # same local metric and graph as the task's first run
-        for f in ("local_metric.pt", "local_metric.json", "graph.npz"):
+        from eval.leaderboard import SHARED_STAGES  # the local metric's and the graph's files
+        for f in SHARED_STAGES:
             shutil.copy2(first / f, run / f)
     cmd = [sys.executable, "-m", "plan2vec.train", "--data", str(a.data_root / f"{task}-{a.size}"), "--out", str(run),
            "--reward", reward, "--variant", variant, "--seed", str(a.seed), "--obs", a.obs, "--no-progress",
