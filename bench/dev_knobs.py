@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT))
 
 from collect.atomic import write_text as atomic_write_text  # noqa: E402
 from eval.closed_loop import AGENT_FIELDS, ClosedLoopConfig  # noqa: E402
-from eval.jobs import PLANNER_OPTIONAL, earlier_default_label, setting_diffs, variant_diffs  # noqa: E402
+from eval.jobs import (EARLIER_PHI, PLANNER_OPTIONAL, VARIANT_DEFAULTS, earlier_default_label,  # noqa: E402
+                       setting_diffs, variant_diffs)
 from eval.common import compact_records, read_jsonl, write_jsonl_gz  # noqa: E402
 from eval.scoring import bootstrap_ci, episode_metric  # noqa: E402
 
@@ -175,8 +176,17 @@ def setting_label(rec: dict) -> str:
     optional = {k for ks in PLANNER_OPTIONAL.values() for k in ks}
     diff.update({k: v for k, v in (part.split("=", 1) for part in str(rec.get("ablation", "")).split("-") if "=" in part)
                  if k not in optional})
-    diff.update(variant_diffs(rec.get("variant")))  # a graph run trained otherwise (latent_dim=32, reward=gt, ...)
+    # a graph run trained otherwise (latent_dim=32, reward=gt, ...), against the graph-run defaults the
+    # committed dev tables were measured under (DEV_VARIANT_DEFAULTS)
+    diff.update(variant_diffs(rec.get("variant"), DEV_VARIANT_DEFAULTS))
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "default"
+
+
+# Every committed dev table was measured while φ's d = 8 was the default (eval.jobs.EARLIER_PHI): its rows
+# stay labelled against those defaults (the latent-dim check reads `latent_dim=32`, the choice it made). A
+# dev check run under today's defaults (d = 32) labels its rows against VARIANT_DEFAULTS instead: set
+# this to it then, in the commit that adds such a table.
+DEV_VARIANT_DEFAULTS = {**VARIANT_DEFAULTS, **EARLIER_PHI}
 
 
 def reference(method: str, labels) -> str | None:

@@ -262,10 +262,10 @@ def settings_label(label: str, agent: dict, planner_settings: dict | None = None
 VARIANT_DEFAULTS = {"reward": "binary", "value_iteration": "hard", "latent_dim": 32, "obs": "image"}
 
 
-def variant_diffs(variant: dict | None) -> dict:
-    """The graph-run settings of a record's `variant` that differ from VARIANT_DEFAULTS."""
-    v = variant or {}
-    return {k: v[k] for k in VARIANT_DEFAULTS if v.get(k) not in (None, VARIANT_DEFAULTS[k])}
+def variant_diffs(variant: dict | None, defaults: dict | None = None) -> dict:
+    """The graph-run settings of a record's `variant` that differ from `defaults` (VARIANT_DEFAULTS)."""
+    v, defaults = variant or {}, defaults or VARIANT_DEFAULTS
+    return {k: v[k] for k in defaults if v.get(k) not in (None, defaults[k])}
 
 
 # the graph-run settings that only φ (plan2vec's value iteration) uses; `obs` shapes the local metric and
