@@ -25,10 +25,10 @@ def row_ablation(rec: dict) -> str:
     setting variant is an ablation row named by its setting (records written before the label carried the
     settings get them here). Its graph-run parts are made anew from the record's `variant` under today's
     defaults (eval.jobs.relabel_variant; only φ's methods carry φ's settings)."""
-    from eval.jobs import relabel_variant, setting_diffs
+    from eval.jobs import PHI_REPRESENTATION, relabel_variant, setting_diffs
     label = rec.get("ablation", "default")
     if "variant" in rec:  # its graph-run parts under today's defaults (a d = 8 record of φ is 'd8' since d = 32)
-        label = relabel_variant(label, rec["variant"], rec.get("representation") == "plan2vec")
+        label = relabel_variant(label, rec["variant"], rec.get("representation") == PHI_REPRESENTATION)
     ident_planner = (rec.get("identity") or {}).get("planner") or {}
     planner = ident_planner.get("settings") or {}
     have = label.split("-")

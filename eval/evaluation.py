@@ -17,7 +17,7 @@ from eval.common import atomic_write_json, code_version, single_query_threads, w
 from eval.config import ClosedLoopConfig
 from eval.jobs import (agent_key, agent_settings, complete_result, derivable_episodes, derived_record, es_kind, file_sha,
                        identity, inverse_pair_range, jobs, needs_run, protocol, rep_configs, representations_of,
-                       result_stem, settings_label, short_hash, variant_label)
+                       PHI_REPRESENTATION, result_stem, settings_label, short_hash, variant_label)
 from eval.methods import Method
 from eval.planners import make_planner
 from eval.rollout import StuckEscape, check_escape, image_step_change, rollout_lockstep
@@ -395,7 +395,7 @@ def evaluate(cfg: ClosedLoopConfig, data: Path, run: Path | None, inverse_path: 
                 "representation": method.representation, "planner": method.planner, "servo": servo,
                 "name": cfg.name or f"seed{cfg.seed}", "seed": cfg.seed,
                 "ablation": settings_label(variant_label(models, rep, cfg.escape, cfg.cleanup,
-                                                         uses_phi=method.representation == "plan2vec"),
+                                                         uses_phi=method.representation == PHI_REPRESENTATION),
                                            agent_settings(cfg), ident["planner"]["settings"], method.planner),
                 "episodes_version": es.version, "episodes_fingerprint": es.fingerprint(), "episode_set": es_kind(es),
                 "protocol": protocol(cfg, env, es), "protocol_hash": ident["protocol_hash"],

@@ -242,7 +242,7 @@ EARLIER_PHI = {"latent_dim": 8}
 def earlier_phi_labels(method: str, planner: str | None) -> tuple[str, ...]:
     """The ablation labels of `method`'s rows made under φ's earlier default (EARLIER_PHI): 'd8', then for a
     greedy planner its earlier walk's 'd8-avoid_revisits=False'; () for a method without φ."""
-    if not method.startswith("plan2vec/"):
+    if method.partition("/")[0] != PHI_REPRESENTATION:
         return ()
     phi = relabel_variant("default", {**VARIANT_DEFAULTS, **EARLIER_PHI})
     walk = earlier_default_label(planner) if planner else None
@@ -271,6 +271,7 @@ def variant_diffs(variant: dict | None, defaults: dict | None = None) -> dict:
 # the graph-run settings that only φ (plan2vec's value iteration) uses; `obs` shapes the local metric and
 # the graph too, so every method of a run carries it
 PHI_SETTINGS = ("reward", "value_iteration", "latent_dim")
+PHI_REPRESENTATION = "plan2vec"  # the representation that is φ (its methods: plan2vec/greedy, /interp)
 _VARIANT_PREFIX = (("reward", "r"), ("value_iteration", ""), ("latent_dim", "d"), ("obs", "obs"))
 
 

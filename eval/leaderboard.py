@@ -724,17 +724,19 @@ def _graph_hash(rec: dict) -> str | None:
     return ((rec.get("identity") or {}).get("graph") or {}).get("files_hash")
 
 
-GRAPH_RUN_REPS = ("plan2vec", "local-metric")  # representations a graph run trains (their config hash is the run's)
+from eval.representations import _GRAPH_RUN_FILES  # noqa: E402
+
+GRAPH_RUN_REPS = tuple(_GRAPH_RUN_FILES)  # representations a graph run trains (their config hash is the run's)
 
 
-def _phi_key(rec: dict) -> tuple:
+def _run_row_key(rec: dict) -> tuple:
     """A graph-run record's row and seed without the run's settings (config hash, protocol hash)."""
     k = row_key(rec)
     return (k[0], k[1], k[2], k[3], k[5], k[7], k[8], k[9], k[10], int(rec["seed"]))
 
 
 def _earlier_run_key(rec: dict) -> tuple | None:
-    """For a record of a graph run's representation (GRAPH_RUN_REPS), the `_phi_key` that a re-run of its row
+    """For a record of a graph run's representation (GRAPH_RUN_REPS), the `_run_row_key` that a re-run of its row
     and seed under today's defaults has (a φ row of the earlier default, 'd8…', loses its 'd8'); None for
     any other record."""
     from eval.jobs import earlier_phi_labels
@@ -742,7 +744,7 @@ def _earlier_run_key(rec: dict) -> tuple | None:
         return None
     labels = earlier_phi_labels(rec["method"], rec.get("planner"))
     label = row_ablation(rec)
-    k = _phi_key(rec)
+    k = _run_row_key(rec)
     if labels and (label == labels[0] or label.startswith(labels[0] + "-")):
         k = k[:3] + (label[len(labels[0]) + 1:] or "default",) + k[4:]
     return k
@@ -785,7 +787,7 @@ def commit_records(src: Path, dst: Path = RECORDS, allow_dirty: bool = False) ->
         if old is not None and old != target and old.exists():
             print(f"[leaderboard] {old} is replaced by {target.name} (the same row and seed, evaluated again)")
             old.unlink()
-        for q, graph in held_phi.get(_phi_key(recs[0]), []) if recs[0].get("representation") in GRAPH_RUN_REPS else []:
+        for q, graph in held_phi.get(_run_row_key(recs[0]), []) if recs[0].get("representation") in GRAPH_RUN_REPS else []:
             if q.exists() and q != target and graph != _graph_hash(recs[0]):  # the same graph: an ablation row stays
                 print(f"[leaderboard] {q} (the same row and seed on an earlier graph run) is replaced by "
                       f"{target.name}")
