@@ -12,11 +12,12 @@ paths: the jobs, their methods and servos, threads, CPU count, code version); a 
 (its output existed) is simply absent, and a job that trained and evaluated nothing (a grid resumed over
 finished jobs) is not kept: its seconds measure no stage, and kept they would replace the job's measured run.
 
-The table: one line per kept job (summed over the kept runs that ran a part of it), then per task the median of each stage over the jobs that ran it and
+The table: one line per kept job (each stage and each method's evaluation from the newest kept run that ran it), then per task the median of each stage over the jobs that ran it and
 the projected wall time of that task's default grid (`--seeds` seeds × every stage once, plus the
 escape-off pass after each default job; the opt-in clean-up pass is listed, not projected), then the sum over the tasks measured. Tasks without a measured job are listed
 as not measured: the projection never guesses them. Written to `leaderboard/timings/grid_time.md`
-(rebuilt byte for byte by a test).
+(rebuilt byte for byte by a test). Last, the headline tier against its budget: one (maze, seed) at
+HEADLINE_FRAMES with every grid method, projected the same way, against BUDGET_MIN (issue 29's targets).
 """
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ from collect.atomic import write_text as atomic_write_text  # noqa: E402
 from eval.leaderboard import ABLATIONS, ESCAPE_OFF, LeaderboardConfig, applies  # noqa: E402
 
 OUT = ROOT / "leaderboard" / "timings"
+# issue 29's budget of the headline tier: wall minutes per (maze, seed) at HEADLINE_FRAMES, every grid method
+HEADLINE_FRAMES = 100_000
+BUDGET_MIN = {"pointmaze-medium": 60, "pointmaze-large": 60, "pointmaze-giant": 120}
 PASSES = (ESCAPE_OFF,)  # the passes the default grid runs after each default job (the clean-up is opt-in)
 JOB = re.compile(r"^(?P<task>[^/]+)/seed(?P<seed>\d+)(?:-(?P<tag>.+))?$")
 
@@ -143,14 +147,15 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
 
 
 def load(out: Path) -> list[dict]:
-    """Every kept job (task, data-set size, seed, tag), summed over the kept runs that ran a part of it (the grid is often
-    run in parts: some methods, then others): its stages, total, the methods evaluated, threads, CPUs.
-    A later run (by its `finished` time) that ran a training stage the job already holds, or evaluated a
-    method of a job that holds no training stage (an evaluation-only pass, then the job run whole), is the
-    job run again, not a part of it: it replaces the earlier runs of that job. A run without its data-set
-    size ran the task's `grid_frames`."""
+    """Every kept job (task, data-set size, seed, tag), made of the kept runs that ran a part of it (the grid is
+    often run in parts: the graph run's methods, then the baselines; or run again after a change): each stage's
+    seconds are those of the newest run (by its `finished` time) that ran the stage, and each method's
+    evaluation is that of the newest run that evaluated it (a run's evaluation shared evenly by the methods it
+    evaluated). So a job run again replaces what it ran again, a part with other stages or methods adds them,
+    and a stage or method the later run did not run keeps its earlier seconds. `total` is the sum: what the
+    job costs, every part once. Also the methods evaluated, threads, CPUs, processes and cost version of the
+    runs that still count. A run without its data-set size ran the task's `grid_frames`."""
     import sim
-    jobs: dict[tuple, dict] = {}
     runs = []
     for p in sorted(Path(out).glob("*.json")):
         try:
@@ -159,34 +164,34 @@ def load(out: Path) -> list[dict]:
             raise SystemExit(f"error: {p}: not valid JSON ({e})")
         for r in d.get("runs", []) if isinstance(d, dict) else ():
             runs.append((p, r, _check_run(p, r, "not kept by bench/grid_time.py --add")))
-    for p, r, parsed in sorted(runs, key=lambda pr: str(pr[1].get("finished") or "")):
-        for (task, seed, tag), parts, total in parsed:
+    parts: dict[tuple, dict] = {}  # job key -> {"stages": {stage: (run, s)}, "evals": {method: (run, s)}}
+    for i, (p, r, parsed) in enumerate(sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))):
+        for (task, seed, tag), secs, total in parsed:
             frames = r.get("frames") or sim.traits(task).grid_frames  # runs of another size are other jobs
-            key = (task, frames, seed, tag)
-            new = {"task": task, "frames": frames, "seed": seed, "tag": tag, "stages": {}, "total": 0.0,
-                   "methods": [], "threads": set(), "cpu_count": set(), "runs": 0, "eval_processes": 1,
-                   "eval_cost_version": 1}
-            j = jobs.setdefault(key, new)
+            j = parts.setdefault((task, frames, seed, tag), {"stages": {}, "evals": {}})
             # an ablation job evaluates the run's ablation methods (a run kept before they were: its methods)
-            methods = (r.get("ablation_methods") if tag in ABLATIONS else None) or r.get("methods") or []
-            mine, held = set(parts) - {"evaluate"}, set(j["stages"]) - {"evaluate"}
-            if j["runs"] and (mine & held or not held and set(methods) & set(j["methods"])):
-                j = jobs[key] = new  # the job run again (a stage or a pass done twice)
-            for k, v in parts.items():
-                j["stages"][k] = round(j["stages"].get(k, 0.0) + v, 1)
-            j["total"] += total
-            j["methods"] += [m for m in methods if m not in j["methods"]]
-            j["threads"].add(r.get("threads"))
-            j["cpu_count"].add(r.get("cpu_count"))
-            j["runs"] += 1
-            j["eval_processes"] = max(j["eval_processes"], _int_field(p, r, "eval_processes"))
-            j["eval_cost_version"] = max(j["eval_cost_version"], _int_field(p, r, "eval_cost_version"))
+            methods = (r.get("ablation_methods") if tag in ABLATIONS else None) or r.get("methods") or [""]
+            for k, v in secs.items():
+                if k != "evaluate":
+                    j["stages"][k] = (i, v)
+            for m in methods:
+                j["evals"][m] = (i, secs["evaluate"] / len(methods))
+    ordered = sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))
     out_jobs = []
-    for k in sorted(jobs):
-        j = jobs[k]
-        j["threads"] = "/".join(str(t) for t in sorted(j["threads"], key=str))
-        j["cpu_count"] = "/".join(str(c) for c in sorted(j["cpu_count"], key=str))
-        out_jobs.append(j)
+    for (task, frames, seed, tag) in sorted(parts):
+        j = parts[(task, frames, seed, tag)]
+        used = sorted({i for i, _ in j["stages"].values()} | {i for i, _ in j["evals"].values()})
+        stages = {k: round(v, 1) for k, (_, v) in j["stages"].items()}
+        stages["evaluate"] = round(sum(v for _, v in j["evals"].values()), 1)
+        rs = [(ordered[i][0], ordered[i][1]) for i in used]
+        out_jobs.append({
+            "task": task, "frames": frames, "seed": seed, "tag": tag, "stages": stages,
+            "total": sum(v for _, v in j["stages"].values()) + sum(v for _, v in j["evals"].values()),
+            "methods": [m for m in j["evals"] if m], "runs": len(used),
+            "threads": "/".join(sorted({str(r.get("threads")) for _, r in rs})),
+            "cpu_count": "/".join(sorted({str(r.get("cpu_count")) for _, r in rs})),
+            "eval_processes": max(_int_field(p, r, "eval_processes") for p, r in rs),
+            "eval_cost_version": max(_int_field(p, r, "eval_cost_version") for p, r in rs)})
     return out_jobs
 
 
@@ -209,7 +214,7 @@ def fmt(s: float | None) -> str:
     return f"{s / 60:.1f}"
 
 
-def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float | None]:
+def project(jobs: list[dict], tasks, seeds: int, frames: int | None = None) -> tuple[dict[str, dict], float | None]:
     """Per task: the median seconds of each stage (over its jobs that ran it; each pass of PASSES as one
     stage; evaluations as seconds per method evaluated, times the number of methods any kept job
     evaluated) and the projected default-grid wall time = seeds × their sum. Evaluations come only from
@@ -221,10 +226,11 @@ def project(jobs: list[dict], tasks, seeds: int) -> tuple[dict[str, dict], float
     earlier, unkept run) is taken from the median over the other tasks of its family (sim.traits: a rope
     episode costs about 16 point-mass ones), else over every task, and named in `borrowed`. A task is
     projected for the methods that apply to it (`eval.leaderboard.applies`: no gt-greedy on the rope). Only
-    jobs at their task's default data-set size (`grid_frames`) are projected or borrowed from.
+    jobs at their task's default data-set size (`grid_frames`) are projected or borrowed from; with `frames`,
+    only the jobs of that size (the headline tier's budget: HEADLINE_FRAMES).
     Returns (per task, total over the measured tasks, or None when none is measured)."""
     import sim
-    jobs = [j for j in jobs if at_default_size(j)]
+    jobs = [j for j in jobs if (at_default_size(j) if frames is None else j.get("frames") == frames)]
     methods = sorted({m for j in jobs for m in j["methods"]})
     procs = max((j["eval_processes"] for j in jobs), default=1)
 
@@ -300,15 +306,46 @@ def table(cfg: GridTimeConfig) -> str:
             lines.append(f"| {task} | 0 | – | not measured | not measured | |")
             continue
         p = per[task]
-        top = sorted(p["stages"].items(), key=lambda kv: -kv[1])[:4]
-        big = ", ".join(f"{k} {v / 60:.1f} min ({100 * v / p['per_seed']:.0f} %)" for k, v in top)
+        big = largest(p)
         if p["borrowed"]:
             big += f"; from other tasks: {', '.join(p['borrowed'])}"
         lines.append(f"| {task} | {p['jobs']} | {len(p['methods'])} | {p['per_seed'] / 60:.1f} | {p['grid'] / 3600:.2f} | {big} |")
     missing = [t for t in cfg.tasks if t not in per]
     lines += ["", f"Measured tasks together: **{total / 3600:.2f} h**" + (
         f"; not measured: {', '.join(missing)}." if missing else ".") if total is not None else "No task measured."]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + budget_lines(jobs)) + "\n"
+
+
+def largest(p: dict, n: int = 4) -> str:
+    """A projected task's n largest stages: 'stage minutes (share of a seed)', largest first."""
+    top = sorted(p["stages"].items(), key=lambda kv: -kv[1])[:n]
+    return ", ".join(f"{k} {v / 60:.1f} min ({100 * v / p['per_seed']:.0f} %)" for k, v in top)
+
+
+def budget_lines(jobs: list[dict]) -> list[str]:
+    """The headline tier against its budget (BUDGET_MIN): one (maze, seed) at HEADLINE_FRAMES with every grid
+    method, projected as the default grid is (`project(..., frames=HEADLINE_FRAMES)`), within or over."""
+    from eval.summary import frames_label
+    per, _ = project(jobs, tuple(BUDGET_MIN), 1, frames=HEADLINE_FRAMES)
+    size = frames_label(HEADLINE_FRAMES)
+    lines = ["", f"## The headline tier against its budget (the mazes at {size} frames, one seed)", "",
+             f"Per maze: one (maze, seed) of the grid at {size} frames, projected as above from the kept jobs of that "
+             "size only: every stage once, the evaluations of every grid method that applies (both servos) and the "
+             "escape-off pass. A job kept in parts (the baselines, then the graph run's methods run again after a change "
+             "of φ) takes each stage and each method's evaluation from the newest part that ran it. The budget is issue 29's (60 min for medium and large, 120 for giant); over "
+             "it, the largest stage is the one to make cheaper.", "",
+             "| maze | kept jobs | methods | per seed (min) | budget (min) | verdict | largest stages |",
+             "|---|---|---|---|---|---|---|"]
+    for task, budget in BUDGET_MIN.items():
+        if task not in per:
+            lines.append(f"| {task} | 0 | – | not measured | {budget} | – | |")
+            continue
+        p = per[task]
+        m = p["per_seed"] / 60
+        verdict = "within" if m <= budget else f"**over by {m - budget:.1f} min**"
+        big = largest(p) + (f"; from other mazes: {', '.join(p['borrowed'])}" if p["borrowed"] else "")
+        lines.append(f"| {task} | {p['jobs']} | {len(p['methods'])} | {m:.1f} | {budget} | {verdict} | {big} |")
+    return lines
 
 
 def main(argv=None) -> str:

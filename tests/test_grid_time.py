@@ -35,24 +35,25 @@ def test_evaluate_is_what_the_stages_leave_and_the_projection_is_seeds_times_med
     assert by[(0, "default")]["stages"]["evaluate"] == pytest.approx(240.0)
     assert by[(1, "default")]["stages"]["evaluate"] == pytest.approx(280.0)
     # a second run of the same job (other methods) adds its seconds to the job's
-    _timings(tmp_path / "more.json", {"pointmass-open/seed1": {"rep:hilp": 500.0, "total": 560.0}})
+    _timings(tmp_path / "more.json", {"pointmass-open/seed1": {"rep:hilp": 500.0, "total": 560.0}},
+             methods=("hilp/greedy",))
     gt.keep(tmp_path / "more.json", out, "u")
     jobs = gt.load(out)
     by = {(j["seed"], j["tag"]): j for j in jobs}
     assert by[(1, "default")]["stages"] == {"collect": 120.0, "train": 500.0, "rep:hilp": 500.0, "evaluate": 340.0}
     assert by[(1, "default")]["runs"] == 2
     per, total = gt.project(jobs, ("pointmass-open", "rope"), seeds=3)
-    # medians: collect 90, train 400, rep:hilp 550; evaluations per method (2 methods): (120, 170) → 145,
-    # escape-off pass (60, 90) → 75; times the 2 methods
-    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 550 + 2 * 145 + 2 * 75)
-    assert total == pytest.approx(3 * 1480)
+    # medians: collect 90, train 400, rep:hilp 550; evaluations per method: seed 0 240 / 2 = 120, seed 1
+    # 340 / 3 (its 3 methods) → median 350 / 3; escape-off pass (60, 90) → 75; times the 3 methods evaluated
+    assert per["pointmass-open"]["per_seed"] == pytest.approx(90 + 400 + 550 + 3 * (120 + 340 / 3) / 2 + 3 * 75)
+    assert total == pytest.approx(3 * 1615)
     assert "rope" not in per
     # a task whose jobs did not run a stage borrows it from the other tasks, and says so
     _timings(tmp_path / "ring.json", {"pointmass-ring/seed0": {"rep:hilp": 700.0, "total": 1000.0}})
     gt.keep(tmp_path / "ring.json", out, "v")
     per, _ = gt.project(gt.load(out), ("pointmass-open", "pointmass-ring"), seeds=3)
     assert per["pointmass-ring"]["borrowed"] == ["collect", "pass:escape-off", "train"]
-    assert per["pointmass-ring"]["per_seed"] == pytest.approx(90 + 400 + 700 + 300 + 2 * 75)
+    assert per["pointmass-ring"]["per_seed"] == pytest.approx(90 + 400 + 700 + 3 * 150 + 3 * 75)
     (out / "v.json").unlink()
     text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open", "rope")))
     assert "| rope | 0 | – | not measured |" in text and "not measured: rope" in text
@@ -260,3 +261,38 @@ def test_an_ablation_job_counts_the_ablation_methods_it_evaluated_and_is_not_pro
     assert by["default"]["methods"] == ["plan2vec/greedy", "dijkstra", "random"]
     per, _ = gt.project(gt.load(out), ("pointmass-cmaze",), seeds=3)
     assert per["pointmass-cmaze"]["stages"]["train"] == 200.0  # the default job's, not the ablation's
+
+
+def test_a_part_run_again_replaces_only_what_it_ran_and_the_headline_tier_is_held_to_its_budget(gt, tmp_path):
+    """The baselines of a (maze, seed), then its graph run's methods run again (φ changed): the job keeps the
+    baseline's stage and evaluation and takes the re-run's training and evaluations; the headline table
+    projects a seed at 100k and names the stage that puts it over budget."""
+    out = tmp_path / "timings"
+    grid = ("plan2vec/greedy", "dijkstra", "hilp/greedy")
+
+    def add(name, jobs, methods, finished):
+        src = _timings(tmp_path / f"{name}.json", jobs, methods=methods, finished=finished)
+        d = json.loads(src.read_text())
+        d["runs"][0]["config"]["frames"] = 100000
+        src.write_text(json.dumps(d))
+        gt.keep(src, out, name)
+
+    add("a", {"pointmaze-medium/seed0": {"train": 600.0, "rep:hilp": 3000.0, "total": 4800.0},  # evaluate 1200
+              "pointmaze-medium/seed0-escape-off": {"total": 300.0}}, grid, "2026-12-21T08:00:00")
+    add("b", {"pointmaze-medium/seed0": {"train": 300.0, "total": 420.0},  # evaluate 120 for 2 methods
+              "pointmaze-medium/seed0-escape-off": {"total": 60.0}}, grid[:2], "2026-12-24T08:00:00")
+    by = {j["tag"]: j for j in gt.load(out)}
+    j = by["default"]
+    assert j["stages"] == {"train": 300.0, "rep:hilp": 3000.0, "evaluate": 400.0 + 120.0}
+    assert j["runs"] == 2 and j["total"] == pytest.approx(3820.0) and sorted(j["methods"]) == sorted(grid)
+    assert by["escape-off"]["total"] == pytest.approx(100.0 + 60.0)
+    text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open",)))
+    # one seed: 300 + 3000 + 520 + 160 s = 66.3 min against 60
+    row = next(line for line in text.splitlines() if line.startswith("| pointmaze-medium | "))
+    assert "| 66.3 | 60 | **over by 6.3 min** | rep:hilp 50.0 min (75 %)" in row
+    assert "| pointmaze-giant | 0 | – | not measured | 120 |" in text
+    add("c", {"pointmaze-medium/seed0": {"rep:hilp": 1200.0, "total": 1200.0}}, grid[2:], "2026-12-25T08:00:00")
+    text = gt.table(gt.GridTimeConfig(out=out, tasks=("pointmass-open",)))
+    row = next(line for line in text.splitlines() if line.startswith("| pointmaze-medium | "))
+    # hilp trained again (1200 s) and its evaluation is now 0 s: 300 + 1200 + 120 + 160 s = 29.7 min
+    assert "| 29.7 | 60 | within |" in row
