@@ -61,7 +61,8 @@ class InverseModelConfig:
     for the rope, regress otherwise"""
     steps: int | None = None
     """optimiser steps (default 1000 regress — 600 already gave 100% with the oracle planner on
-    pointmass-open — and 1500 heatmap)"""
+    pointmass-open — and 1500 heatmap; a task's traits may set its own, `inverse_steps`: 4000 on the
+    giant maze)"""
     batch: int | None = None
     """pairs per step (default 128 regress, 32 heatmap: a U-Net at 32 px costs ~10x a step of the CNN)"""
     lr: float = 1e-3
@@ -103,6 +104,12 @@ def resolve(cfg: InverseModelConfig, task: str) -> tuple[int, str]:
     return int(k), target
 
 
+def _task_steps(task: str) -> int | None:
+    """The task's own default of optimiser steps (sim traits `inverse_steps`; None: the architecture's)."""
+    import sim
+    return sim.traits(task).inverse_steps
+
+
 def resolve_arch(cfg: InverseModelConfig, task: str) -> tuple[str, int, int]:
     """(architecture, steps, batch) with the defaults filled in; errors for combinations that make no sense."""
     rope = _pick_place(task)
@@ -113,7 +120,7 @@ def resolve_arch(cfg: InverseModelConfig, task: str) -> tuple[str, int, int]:
             raise ValueError(f"arch 'heatmap' predicts one pick-and-place from two images: it needs the rope, "
                              f"obs 'image', target 'first' and k_max 1 (got task {task!r}, obs {cfg.obs!r}, "
                              f"target {target!r}, k_max {k})")
-    steps = cfg.steps if cfg.steps is not None else (1500 if arch == "heatmap" else 1000)
+    steps = cfg.steps if cfg.steps is not None else (_task_steps(task) or (1500 if arch == "heatmap" else 1000))
     batch = cfg.batch if cfg.batch is not None else (32 if arch == "heatmap" else 128)
     return arch, int(steps), int(batch)
 
@@ -130,15 +137,17 @@ def read_report(path) -> dict | None:
 
 
 def stale_reason(path, cfg: InverseModelConfig, task: str) -> str | None:
-    """Why the inverse model at `path` is not what `cfg` trains today (its pair range, target or
-    architecture differ, read from the report beside it), or None when it is (or has no report)."""
+    """Why the inverse model at `path` is not what `cfg` trains today (its pair range, target,
+    architecture or optimiser steps differ, read from the report beside it), or None when it is (or has no
+    report)."""
     r = read_report(path)
     if r is None:
         return None
     k, target = resolve(cfg, task)
-    arch = resolve_arch(cfg, task)[0]
-    have = {"k_max": r.get("k_max"), "target": r.get("target"), "arch": r.get("arch", arch)}
-    want = {"k_max": k, "target": target, "arch": arch}
+    arch, steps, _ = resolve_arch(cfg, task)
+    have = {"k_max": r.get("k_max"), "target": r.get("target"), "arch": r.get("arch", arch),
+            "steps": r.get("steps", steps)}
+    want = {"k_max": k, "target": target, "arch": arch, "steps": steps}
     diff = [f"{key} {have[key]} (now {want[key]})" for key in want if have[key] != want[key]]
     return ", ".join(diff) or None
 

@@ -374,6 +374,11 @@ _DESCRIPTIONS = {"medium": "OGBench pointmaze-medium layout (8x8 cells, walls in
                  "large": "OGBench pointmaze-large layout (12x9 cells, walls included), 96 px",
                  "giant": "OGBench pointmaze-giant layout (16x12 cells, walls included), 128 px"}
 
+# the giant maze's learned servo trains 4000 steps: with the default 1000 its inverse model reached a median
+# cosine of 0.76 to the true action on 128 px frames (medium and large: 0.98, 0.97) and the oracle planner
+# with it solved no episode; chosen on the dev episodes (leaderboard/dev/servo_steps.md, docs/POINTMAZE.md)
+_TRAITS = {"giant": replace(POINTMAZE, inverse_steps=4000)}
+
 for _maze in MAZES:
     register(f"pointmaze-{_maze}", (lambda m: (lambda **kw: PointMazeEnv(m, **kw)))(_maze), _DESCRIPTIONS[_maze],
-             tags=("pointmaze", "ogbench", "dm_control"), traits=POINTMAZE, tier="mazes")
+             tags=("pointmaze", "ogbench", "dm_control"), traits=_TRAITS.get(_maze, POINTMAZE), tier="mazes")

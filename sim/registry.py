@@ -37,6 +37,10 @@ class TaskTraits:
     """SPL path length per decision step: 'position' (‖Δ position‖, metres) or 'step' (1 per decision)"""
     inverse_model: str
     """default architecture of the learned servo: 'regress' (CNN → action) or 'heatmap' (pick/place maps)"""
+    inverse_steps: int | None = None
+    """optimiser steps of the learned servo's inverse model where the architecture's default (1000 regress,
+    1500 heatmap: eval/inverse_model.py) is too few for the task's images; chosen on its dev episodes (None:
+    the default)"""
     position_dims: int = 0
     """state[:position_dims] is the agent's position (navigation); 0 where there is no single position"""
     mirror_symmetric: bool = False

@@ -43,6 +43,21 @@ def test_a_model_trained_under_another_default_is_named(tmp_path):
     assert stale_reason(tmp_path / "none" / "inverse_model.pt", cfg, "pointmass-open") is None  # no report: trusted
 
 
+def test_the_giant_maze_trains_its_servo_longer_and_a_shorter_trained_model_is_named_stale(tmp_path):
+    """Its traits set 4000 steps (1000 left its 128 px inverse model at a median cosine of 0.76 and the
+    oracle planner with it at 0 %); the other mazes keep the architecture's 1000, the rope its 1500."""
+    from eval.inverse_model import resolve_arch
+    cfg = InverseModelConfig()
+    assert resolve_arch(cfg, "pointmaze-giant")[1] == 4000
+    assert [resolve_arch(cfg, t)[1] for t in ("pointmaze-medium", "pointmaze-large", "pointmass-cmaze", "rope")] == \
+        [1000, 1000, 1000, 1500]
+    assert resolve_arch(InverseModelConfig(steps=500), "pointmaze-giant")[1] == 500  # asked for explicitly
+    short = _report(tmp_path / "giant" / "inverse_model.pt", k_max=2, steps=1000)
+    assert stale_reason(short, cfg, "pointmaze-giant") == "steps 1000 (now 4000)"
+    assert stale_reason(short, cfg, "pointmaze-large") is None
+    assert stale_reason(_report(tmp_path / "old" / "inverse_model.pt", k_max=2), cfg, "pointmaze-giant") is None  # no steps: trusted
+
+
 @pytest.fixture(scope="module")
 def open_ds(tmp_path_factory):
     from collect.core import CollectConfig, collect
