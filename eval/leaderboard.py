@@ -622,6 +622,28 @@ def applies(method: str, task: str) -> bool:
 def run_grid(cfg: LeaderboardConfig) -> dict:
     """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
     --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
+    jobs = grid_jobs(cfg)
+    if cfg.backend == "ray":
+        return _run_grid_ray(cfg, jobs)
+    timings, failed = {}, []
+    for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
+        label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
+        try:
+            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl))
+        except (SystemExit, Exception) as e:
+            failed.append(f"{label}: {_last_line(e)}")
+            print(f"[leaderboard] {label} FAILED: {e}", flush=True)
+            continue
+        timings[label] = secs
+        print(f"[leaderboard] {task} seed {seed} {tag or 'default'}: {secs}", flush=True)
+    if failed:
+        raise GridFailed(f"error: {len(failed)} of {len(jobs)} jobs failed:\n  " + "\n  ".join(failed), timings)
+    return timings
+
+
+def grid_jobs(cfg: LeaderboardConfig) -> list[tuple]:
+    """The grid's jobs in run order: (task, seed, tag, closed-loop config), tag '' for a default job, a
+    pass (escape-off, clean-up) after it, the ablation jobs last."""
     import sim
     from eval.closed_loop import ClosedLoopConfig, task_frames
 
@@ -668,27 +690,15 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
                                  if getattr(cfg, k) is not None},
                               **overrides,
                               train_args=" ".join([cfg.train_args, *args]).strip(),
-                              inverse_model=root / "runs" / learn / f"main-n{frames}-s{seed}" / "inverse_model.pt",
+                              # an ablation's run is its own; its servo is the default run's. A default job
+                              # names none: the closed loop takes its run's own and trains it again when stale
+                              inverse_model=(root / "runs" / learn / f"main-n{frames}-s{seed}" / "inverse_model.pt"
+                                             if own_run else None),
                               eval_workers=cfg.eval_workers, progress=cfg.progress)
         jobs.append((task, seed, tag, cl))
     if not jobs:
         raise SystemExit("error: --run has no jobs (--no-main without ablations, or no tasks or seeds)")
-    if cfg.backend == "ray":
-        return _run_grid_ray(cfg, jobs)
-    timings, failed = {}, []
-    for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
-        label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
-        try:
-            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl))
-        except (SystemExit, Exception) as e:
-            failed.append(f"{label}: {_last_line(e)}")
-            print(f"[leaderboard] {label} FAILED: {e}", flush=True)
-            continue
-        timings[label] = secs
-        print(f"[leaderboard] {task} seed {seed} {tag or 'default'}: {secs}", flush=True)
-    if failed:
-        raise GridFailed(f"error: {len(failed)} of {len(jobs)} jobs failed:\n  " + "\n  ".join(failed), timings)
-    return timings
+    return jobs
 
 
 def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:

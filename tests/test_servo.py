@@ -136,3 +136,17 @@ def test_the_servo_bench_names_a_wrong_task_and_the_records_tolerate_a_missing_r
     (tmp_path / "bad.json").write_text("{not json")
     assert inverse_pair_range(tmp_path / "bad.pt") is None
     assert inverse_pair_range(_report(tmp_path / "ok" / "inverse_model.pt", k_max=2)) == 2
+
+
+def test_a_grid_default_job_lets_the_closed_loop_check_its_servo_and_an_ablation_shares_the_default_runs(tmp_path):
+    """The grid names no inverse model for a default job or its passes (the closed loop then takes the run's
+    own and trains it again when its report is stale); an ablation job, whose run is its own, names the
+    default run's."""
+    from eval.leaderboard import LeaderboardConfig, grid_jobs
+    cfg = LeaderboardConfig(tasks=("pointmaze-giant",), seeds=(0,), frames=100000, root=tmp_path,
+                            ablation_tasks=("pointmaze-giant",), ablation_tags=("soft",), progress=False)
+    by = {tag: cl for _, _, tag, cl in grid_jobs(cfg)}
+    assert set(by) == {"", "escape-off", "soft"}
+    assert by[""].inverse_model is None and by["escape-off"].inverse_model is None
+    assert by["soft"].inverse_model == tmp_path.resolve() / "runs" / "pointmaze-giant" / "main-n100000-s0" / "inverse_model.pt"
+    assert by["soft"].run.name == "main-n100000-s0-soft"
