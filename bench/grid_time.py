@@ -151,7 +151,9 @@ def load(out: Path) -> list[dict]:
     often run in parts: the graph run's methods, then the baselines; or run again after a change): each stage's
     seconds are those of the newest run (by its `finished` time) that ran the stage, and each method's
     evaluation is that of the newest run that evaluated it (a run's evaluation shared evenly by the methods it
-    evaluated). So a job run again replaces what it ran again, a part with other stages or methods adds them,
+    evaluated; a default job that evaluated only part of its (method, servo) results, the rest reused, replaces
+    that share of each method's earlier evaluation). So a job run again replaces what it ran again, a part
+    with other stages or methods adds them,
     and a stage or method the later run did not run keeps its earlier seconds. `total` is the sum: what the
     job costs, every part once. Also the methods evaluated, threads, CPUs, processes and cost version of the
     runs that still count. A run without its data-set size ran the task's `grid_frames`."""
@@ -166,7 +168,7 @@ def load(out: Path) -> list[dict]:
             runs.append((p, r, _check_run(p, r, "not kept by bench/grid_time.py --add")))
     parts: dict[tuple, dict] = {}  # job key -> {"stages": {stage: (run, s)}, "evals": {method: (run, s)}}
     for i, (p, r, parsed) in enumerate(sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))):
-        for (task, seed, tag), secs, total in parsed:
+        for ((task, seed, tag), secs, total), raw in zip(parsed, r["jobs"].values()):
             frames = r.get("frames") or sim.traits(task).grid_frames  # runs of another size are other jobs
             j = parts.setdefault((task, frames, seed, tag), {"stages": {}, "evals": {}})
             # an ablation job evaluates the run's ablation methods (a run kept before they were: its methods)
@@ -174,8 +176,14 @@ def load(out: Path) -> list[dict]:
             for k, v in secs.items():
                 if k != "evaluate":
                     j["stages"][k] = (i, v)
+            # a default job that evaluated only some of its (method, servo) results (the others were reused: a
+            # servo trained again, its rows run again) redoes that share of each method's earlier evaluation
+            pairs = len(methods) * len(r.get("servos") or ()) if tag == "default" else 0
+            done = raw.get("evaluated") if isinstance(raw, dict) else None
+            share = min(1.0, done / pairs) if pairs and isinstance(done, int) else 1.0
             for m in methods:
-                j["evals"][m] = (i, secs["evaluate"] / len(methods))
+                earlier = j["evals"].get(m, (None, 0.0))[1]
+                j["evals"][m] = (i, earlier * (1 - share) + secs["evaluate"] / len(methods))
     ordered = sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))
     out_jobs = []
     for (task, frames, seed, tag) in sorted(parts):

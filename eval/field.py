@@ -8,7 +8,7 @@ the mazes in the same order: OGBench's six reference methods as its paper report
 this benchmark's rows of the mazes tier (eval.summary: test episodes, learned servo, default settings).
 
 The two are context for each other, not one ranking: OGBench's agents see states, learn from 1M
-transitions of a noisy expert and act with goal-conditioned policies; ours see 64×64 images, learn from a
+transitions of a noisy expert and act with goal-conditioned policies; ours see top-down images (64–128 px), learn from a
 random policy's frames and act by a planner over the data set and a learned servo. The block says so.
 """
 from __future__ import annotations
@@ -83,7 +83,7 @@ def block(rows: list[dict], comps: list[dict], published: dict) -> str:
                                                          t.columns[j].frames or 0))
     missing = [names[x] for x in tasks if x not in {c.task for c in t.columns}]
     out += ["**This benchmark** (success % on the test episodes, learned servo, default settings: mean [95 % "
-            "bootstrap interval]; 64×64 images, a random policy's frames, a planner over the data set and a "
+            "bootstrap interval]; top-down images of 64, 96 and 128 px (medium, large, giant), a random policy's frames, a planner over the data set and a "
             "learned servo):", "",
             "| method | " + " | ".join(f"{names.get(t.columns[j].task, t.columns[j].task)} "
                                       f"{summary.frames_label(t.columns[j].frames)}" for j in cols) + " |",

@@ -296,3 +296,26 @@ def test_a_part_run_again_replaces_only_what_it_ran_and_the_headline_tier_is_hel
     row = next(line for line in text.splitlines() if line.startswith("| pointmaze-medium | "))
     # hilp trained again (1200 s) and its evaluation is now 0 s: 300 + 1200 + 120 + 160 s = 29.7 min
     assert "| 29.7 | 60 | within |" in row
+
+
+def test_a_servo_trained_again_replaces_only_the_share_of_the_evaluation_it_redid(gt, tmp_path):
+    """The giant maze's case: the whole job, then its servo trained again and only the learned-servo results
+    evaluated again (the oracle servo's reused): the job keeps half of the earlier evaluation."""
+    out = tmp_path / "timings"
+    two = ("plan2vec/greedy", "dijkstra")
+    _timings(tmp_path / "a.json", {"pointmaze-giant/seed0": {"train": 600.0, "inverse_model": 40.0, "evaluated": 4,
+                                                            "total": 1040.0}}, methods=two, finished="2026-12-24T05:00:00")
+    d = json.loads((tmp_path / "a.json").read_text())
+    d["runs"][0]["config"]["servos"] = ["learned", "oracle"]
+    (tmp_path / "a.json").write_text(json.dumps(d))
+    gt.keep(tmp_path / "a.json", out, "a")
+    _timings(tmp_path / "b.json", {"pointmaze-giant/seed0": {"inverse_model": 200.0, "evaluated": 2, "total": 300.0}},
+             methods=two, finished="2026-12-24T06:00:00")
+    d = json.loads((tmp_path / "b.json").read_text())
+    d["runs"][0]["config"]["servos"] = ["learned", "oracle"]
+    (tmp_path / "b.json").write_text(json.dumps(d))
+    gt.keep(tmp_path / "b.json", out, "b")
+    (j,) = gt.load(out)
+    # evaluations: 400 s for 4 results, then 100 s for 2 of them: 2 × (200 × 0.5 + 50)
+    assert j["stages"] == {"train": 600.0, "inverse_model": 200.0, "evaluate": 300.0}
+    assert j["total"] == pytest.approx(1100.0) and j["runs"] == 2
