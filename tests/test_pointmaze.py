@@ -35,7 +35,9 @@ def test_registered_as_navigation_tasks():
         assert t in sim.task_ids()
         tr = sim.traits(t)
         assert tr.family == "navigation" and tr.position_dims == 2 and tr.episodes == "ogbench-tasks"
-        assert dataclasses.replace(tr, episodes=NAVIGATION.episodes) == NAVIGATION  # else as the point mass
+        # else as the point mass, but for the giant maze's longer-trained servo (leaderboard/dev/servo_steps.md)
+        assert dataclasses.replace(tr, episodes=NAVIGATION.episodes, inverse_steps=None) == NAVIGATION
+        assert tr.inverse_steps == (4000 if t == "pointmaze-giant" else None)
         assert sim.make(t).task_id == t
 
 
