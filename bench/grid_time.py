@@ -166,8 +166,9 @@ def load(out: Path) -> list[dict]:
             raise SystemExit(f"error: {p}: not valid JSON ({e})")
         for r in d.get("runs", []) if isinstance(d, dict) else ():
             runs.append((p, r, _check_run(p, r, "not kept by bench/grid_time.py --add")))
+    ordered = sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))  # oldest first: the newest wins
     parts: dict[tuple, dict] = {}  # job key -> {"stages": {stage: (run, s)}, "evals": {method: (run, s)}}
-    for i, (p, r, parsed) in enumerate(sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))):
+    for i, (p, r, parsed) in enumerate(ordered):
         for ((task, seed, tag), secs, total), raw in zip(parsed, r["jobs"].values()):
             frames = r.get("frames") or sim.traits(task).grid_frames  # runs of another size are other jobs
             j = parts.setdefault((task, frames, seed, tag), {"stages": {}, "evals": {}})
@@ -184,7 +185,6 @@ def load(out: Path) -> list[dict]:
             for m in methods:
                 earlier = j["evals"].get(m, (None, 0.0))[1]
                 j["evals"][m] = (i, earlier * (1 - share) + secs["evaluate"] / len(methods))
-    ordered = sorted(runs, key=lambda pr: str(pr[1].get("finished") or ""))
     out_jobs = []
     for (task, frames, seed, tag) in sorted(parts):
         j = parts[(task, frames, seed, tag)]
