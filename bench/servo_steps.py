@@ -60,7 +60,10 @@ def read_variant(task: str, spec: str) -> dict:
             continue
         if s.get("episode_set") != "dev":
             raise SystemExit(f"error: {p}: a {s.get('episode_set')!r} result; the variants are compared on dev only")
-        success[s["method"]] = {"success": s["success"], "episodes": s["episodes"], "seed": s["seed"]}
+        try:
+            success[s["method"]] = {"success": s["success"], "episodes": s["episodes"], "seed": s["seed"]}
+        except KeyError as e:
+            raise SystemExit(f"error: {p}: not a closed-loop summary (no {e})") from None
         data.add(s.get("data_frames"))
     if not success:
         raise SystemExit(f"error: {Path(res) / task}: no learned-servo dev summary")
