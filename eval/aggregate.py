@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eval import ogbench_tasks
 from eval.common import read_jsonl
 from eval.scoring import bootstrap_ci, episode_metric
 from eval.tables import method_sort_key, tier_of
@@ -131,6 +132,8 @@ def aggregate_row(key: tuple, by_seed: dict[int, list[dict]], n_boot: int = 2000
     row["plan_ms_median_per_decision"] = float(np.median(med)) if med.size else float("nan")
     ts = [v for v in row["train_seconds"].values() if v is not None]
     row["train_seconds_mean"] = float(np.mean(ts)) if ts else float("nan")
+    if ogbench_tasks.applies(task):
+        row[ogbench_tasks.FIELD] = ogbench_tasks.success_by_task(by_seed, n_boot, boot_seed)
     return row
 
 

@@ -41,7 +41,7 @@ from eval.aggregate import (COMPARE, COMPARE_WITH, PLANNERS_VS_DESCENT, ROW_METR
                             aggregate_row, comparisons, load_results, row_ablation, row_key, servo_pairs)
 from eval.common import (ROOT, atomic_write_bytes, atomic_write_json, atomic_write_text, code_version, read_jsonl,
                          compact_records, to_json, write_jsonl_gz)
-from eval import field, graph_runs, summary
+from eval import field, graph_runs, ogbench_tasks, summary
 from eval.methods import GRID_METHODS
 from eval.tables import (fmt_ci, fmt_plain, has_improvement, labels, method_sort_key, row_label,  # noqa: F401
                          servo_cell, task_sort_key)
@@ -326,9 +326,10 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
     fig.tight_layout()
     written.append(_save(fig, out / "success_vs_time.png"))
     plt.close(fig)
-    path = plot_success_vs_frames(main, out / "success_vs_frames.png", colours)
-    if path is not None:
-        written.append(path)
+    for path in (plot_success_vs_frames(main, out / "success_vs_frames.png", colours),
+                 ogbench_tasks.plot(rows, out / "success_by_ogbench_task.png", _save)):
+        if path is not None:
+            written.append(path)
     return written
 
 
@@ -417,6 +418,7 @@ def build(results: Path, out: Path, n_boot: int = 2000, boot_seed: int = 0) -> l
     atomic_write_json(out / "leaderboard.json", js)
     atomic_write_text(out / "comparisons.md", comparisons_markdown(comps, meta, descent))
     atomic_write_text(out / "summary.md", summary.markdown(rows, comps, meta))
+    atomic_write_text(out / "ogbench_tasks.md", ogbench_tasks.markdown(rows, meta))
     plots(rows, out)
     return rows
 
@@ -851,8 +853,8 @@ def main(argv=None) -> list[dict]:
         from eval.webpage import build_site
         print(f"web page -> {build_site(cfg.results, cfg.out, cfg.html, rows=rows)}")
     print((Path(cfg.out) / "leaderboard.md").read_text())
-    print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, success.png, success_vs_time.png, "
-          "success_vs_frames.png")
+    print(f"{len(rows)} rows -> {cfg.out}/leaderboard.{{md,csv,json}}, summary.md, comparisons.md, ogbench_tasks.md, "
+          "success.png, success_vs_time.png, success_vs_frames.png, success_by_ogbench_task.png")
     return rows
 
 

@@ -114,6 +114,21 @@ def _default_learned(rows: list[dict]) -> list[dict]:
     return main + earlier
 
 
+def _pick(rs: list[dict]) -> dict:
+    """One default row per column, method and servo version: the current servo's where it has run, then
+    the one with the most seeds."""
+    return max(rs, key=lambda q: (servo_cell(q) == "learned", len(q["seeds"])))
+
+
+def column_rows(rows: list[dict]) -> dict[tuple, dict[str, dict]]:
+    """{(task, data-set size): {method: the row the summary shows}} (the test, learned-servo default rows,
+    earlier defaults standing in where marked: _default_learned)."""
+    out: dict[tuple, dict[str, list[dict]]] = {}
+    for r in _default_learned(rows):
+        out.setdefault((r["task"], (r.get("data_frames") or [None])[0]), {}).setdefault(r["method"], []).append(r)
+    return {k: {m: _pick(rs) for m, rs in v.items()} for k, v in out.items()}
+
+
 def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
     """The summary's matrices from the leaderboard's aggregated rows and its paired comparisons."""
     main = _default_learned(rows)
@@ -139,8 +154,7 @@ def tiers(rows: list[dict], comps: list[dict]) -> list[Tier]:
                 if not rs:
                     cells.append(None)
                     continue
-                # one default row per column and servo version: the current servo's where it has run
-                r = max(rs, key=lambda q: (servo_cell(q) == "learned", len(q["seeds"])))
+                r = _pick(rs)
                 mean = r["success"]["mean"]
                 text = fmt_ci(r["success"], pct=True)
                 if list(r["seeds"]) != c.seeds:
@@ -245,6 +259,11 @@ def markdown(rows: list[dict], comps: list[dict], meta: dict) -> str:
             out += ["plan2vec/greedy − each baseline on the same episodes (success points [95 % interval], "
                     "paired by seed and episode; **ahead**/**behind**: the interval excludes 0):", "",
                     *_md_table("vs", t, t.verdicts, []), ""]
+        if t.tier == "mazes" and any(r.get("success_by_ogbench_task") for r in rows
+                                     if r["task"] in {c.task for c in t.columns}):
+            out += ["Which of OGBench's five start/goal tasks each method reaches: "
+                    "[ogbench_tasks.md](ogbench_tasks.md) (figure: "
+                    "[success_by_ogbench_task.png](success_by_ogbench_task.png)).", ""]
     return "\n".join(out).rstrip() + "\n"
 
 

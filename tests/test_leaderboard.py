@@ -767,3 +767,36 @@ def test_success_against_frames_takes_each_tasks_default_learned_rows_of_one_siz
     assert lb.plot_success_vs_frames(rows[-1:], stale, {}) is None and not stale.exists()
     assert series["pointmaze-medium"]["plan2vec/greedy"] == [(100000, rows[1]["success"]), (1000000, rows[0]["success"])]
     assert set(series["pointmaze-medium"]) == {"plan2vec/greedy", "hilp/greedy"}
+
+
+def test_maze_rows_get_success_per_ogbench_task_from_the_episode_set_they_played(tmp_path):
+    from eval.episodes import load
+    es = load("pointmaze-medium")
+    task_of = {e.id: e.extra["ogbench_task"] for e in es.episodes}
+    assert sorted(set(task_of.values())) == [1, 2, 3, 4, 5]
+    rng = np.random.default_rng(0)
+    for seed in (0, 1):
+        # plan2vec reaches the goals of OGBench tasks 1 and 2 only; dijkstra every goal but task 5's
+        for method, ok in (("plan2vec/greedy", {1, 2}), ("dijkstra", {1, 2, 3, 4})):
+            recs = _records("pointmaze-medium", method, "learned", seed,
+                            [task_of[e.id] in ok for e in es.episodes], rng, frames=100000)
+            for r in recs:
+                r["episodes_fingerprint"], r["optimal"] = es.fingerprint(), es.episodes[r["episode"]].optimal
+            write_jsonl(tmp_path / "res" / "pointmaze-medium" / f"{method.replace('/', '-')}{seed}.jsonl", recs)
+    # a room's row, and a maze row of an episode set that is not committed, get none
+    write_jsonl(tmp_path / "res" / "pointmass-open" / "a.jsonl",
+                _records("pointmass-open", "dijkstra", "learned", 0, [True] * 10, rng))
+    write_jsonl(tmp_path / "res" / "pointmaze-large" / "a.jsonl",
+                _records("pointmaze-large", "dijkstra", "learned", 0, [True] * 10, rng, frames=100000))
+    rows = build(tmp_path / "res", tmp_path / "out", n_boot=200)
+    by = {(r["task"], r["method"]): r.get("success_by_ogbench_task") for r in rows}
+    assert by[("pointmass-open", "dijkstra")] is None and ("pointmass-open", "dijkstra") in by
+    assert by[("pointmaze-large", "dijkstra")] is None
+    p2v = by[("pointmaze-medium", "plan2vec/greedy")]["tasks"]
+    assert [t["task"] for t in p2v] == [1, 2, 3, 4, 5] and all(t["episodes"] == 20 for t in p2v)
+    assert [t["success"]["mean"] for t in p2v] == [1.0, 1.0, 0.0, 0.0, 0.0]
+    assert [t["success"]["mean"] for t in by[("pointmaze-medium", "dijkstra")]["tasks"]] == [1.0] * 4 + [0.0]
+    md = (tmp_path / "out" / "ogbench_tasks.md").read_text()
+    assert "## pointmaze-medium · 100k" in md and "| plan2vec/greedy | 100 [100, 100] | 100 [100, 100] | 0 [0, 0]" in md
+    assert "pointmaze-large" not in md and (tmp_path / "out" / "success_by_ogbench_task.png").stat().st_size > 1000
+    assert "[ogbench_tasks.md](ogbench_tasks.md)" in (tmp_path / "out" / "summary.md").read_text()
