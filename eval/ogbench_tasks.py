@@ -52,7 +52,7 @@ def _episode_tasks(task: str, version: int, kind: str, fingerprint: str) -> dict
 
 
 def success_by_task(by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_seed: int = 0) -> dict | None:
-    """Success per OGBench task of one row's records: {"tasks": [{"task", "episodes" (per seed),
+    """Success per OGBench task of one row's records: {"tasks": [{"task", "episodes" (played, per seed),
     "optimal_mean" (m), "success": {"mean", "lo", "hi"}}]} in task order; None where the episode set is
     not known (see _episode_tasks)."""
     r0 = next(iter(by_seed.values()))[0]
@@ -62,9 +62,12 @@ def success_by_task(by_seed: dict[int, list[dict]], n_boot: int = 2000, boot_see
                            r0["episodes_fingerprint"])
     if tasks is None:
         return None
+    played = {int(r["episode"]) for recs in by_seed.values() for r in recs}
+    if not played <= set(tasks):
+        return None  # episode ids the set does not hold: not the set the fingerprint names
     out = []
-    for k in sorted({t for t, _ in tasks.values()}):
-        members = {i for i, (t, _) in tasks.items() if t == k}
+    for k in sorted({tasks[i][0] for i in played}):  # a row run on the first n episodes only: their tasks
+        members = {i for i in played if tasks[i][0] == k}
         groups = [{int(r["episode"]): float(r["success"]) for r in by_seed[s] if int(r["episode"]) in members}
                   for s in sorted(by_seed)]
         mean, lo, hi = bootstrap_ci(groups, n_boot=n_boot, seed=boot_seed)
@@ -88,6 +91,19 @@ def _pct(s: dict) -> str:
     return f"{100 * s['mean']:.0f} [{100 * s['lo']:.0f}, {100 * s['hi']:.0f}]"
 
 
+def _tasks_of(by_method: dict[str, dict]) -> dict[int, dict]:
+    """{OGBench task: its entry in the first row that played it} over a column's rows, in task order."""
+    out: dict[int, dict] = {}
+    for m in sorted(by_method, key=method_sort_key):
+        for t in by_method[m][FIELD]["tasks"]:
+            out.setdefault(t["task"], t)
+    return dict(sorted(out.items()))
+
+
+def _cell(row: dict, task: int) -> dict | None:
+    return next((t["success"] for t in row[FIELD]["tasks"] if t["task"] == task), None)
+
+
 def markdown(rows: list[dict], meta: dict) -> str:
     """leaderboard/ogbench_tasks.md: per maze column of the summary, success % per OGBench task."""
     from eval.summary import frames_label
@@ -104,13 +120,14 @@ def markdown(rows: list[dict], meta: dict) -> str:
         return "\n".join(lines + ["No maze row yet.", ""])
     for key in _sorted_columns(cols):
         by_method = cols[key]
-        some = next(iter(by_method.values()))[FIELD]["tasks"]
-        heads = [f"task {t['task']} ({t['episodes']}, {t['optimal_mean']:.2f} m)" for t in some]
+        tasks = _tasks_of(by_method)
+        heads = [f"task {k} ({t['episodes']}, {t['optimal_mean']:.2f} m)" for k, t in tasks.items()]
         seeds = sorted({s for r in by_method.values() for s in r["seeds"]})
         lines += [f"## {key[0]} · {frames_label(key[1])}", "", f"Seeds {','.join(map(str, seeds))}.", "",
                   "| method | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
         for m in sorted(by_method, key=method_sort_key):
-            lines.append(f"| {m} | " + " | ".join(_pct(t["success"]) for t in by_method[m][FIELD]["tasks"]) + " |")
+            cells = [_cell(by_method[m], k) for k in tasks]
+            lines.append(f"| {m} | " + " | ".join("–" if c is None else _pct(c) for c in cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -130,9 +147,9 @@ def plot(rows: list[dict], path: Path, save) -> Path | None:
     fig, axes = plt.subplots(1, len(keys), figsize=(3.4 * len(keys) + 1.2, 0.32 * len(methods) + 1.4), squeeze=False)
     cmap = plt.get_cmap("viridis").with_extremes(bad="0.85")
     for j, (ax, key) in enumerate(zip(axes[0], keys)):
-        tasks = [t["task"] for t in next(iter(cols[key].values()))[FIELD]["tasks"]]
-        grid = np.array([[100 * t["success"]["mean"] for t in cols[key][m][FIELD]["tasks"]] if m in cols[key]
-                         else [np.nan] * len(tasks) for m in methods])
+        tasks = list(_tasks_of(cols[key]))
+        cells = [[_cell(cols[key][m], k) if m in cols[key] else None for k in tasks] for m in methods]
+        grid = np.array([[np.nan if c is None else 100 * c["mean"] for c in row] for row in cells])
         ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, vmin=0, vmax=100, aspect="auto")
         for (a, b), v in np.ndenumerate(grid):
             ax.text(b, a, "–" if not np.isfinite(v) else f"{v:.0f}", ha="center", va="center", fontsize=6,

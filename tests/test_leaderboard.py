@@ -783,6 +783,11 @@ def test_maze_rows_get_success_per_ogbench_task_from_the_episode_set_they_played
             for r in recs:
                 r["episodes_fingerprint"], r["optimal"] = es.fingerprint(), es.episodes[r["episode"]].optimal
             write_jsonl(tmp_path / "res" / "pointmaze-medium" / f"{method.replace('/', '-')}{seed}.jsonl", recs)
+    # a row run on the first 25 episodes only: OGBench tasks 1 and 2, the second with its 5 episodes
+    recs = _records("pointmaze-medium", "random", "learned", 0, [False] * 25, rng, frames=100000)
+    for r in recs:
+        r["episodes_fingerprint"] = es.fingerprint()
+    write_jsonl(tmp_path / "res" / "pointmaze-medium" / "random0.jsonl", recs)
     # a room's row, and a maze row of an episode set that is not committed, get none
     write_jsonl(tmp_path / "res" / "pointmass-open" / "a.jsonl",
                 _records("pointmass-open", "dijkstra", "learned", 0, [True] * 10, rng))
@@ -796,7 +801,9 @@ def test_maze_rows_get_success_per_ogbench_task_from_the_episode_set_they_played
     assert [t["task"] for t in p2v] == [1, 2, 3, 4, 5] and all(t["episodes"] == 20 for t in p2v)
     assert [t["success"]["mean"] for t in p2v] == [1.0, 1.0, 0.0, 0.0, 0.0]
     assert [t["success"]["mean"] for t in by[("pointmaze-medium", "dijkstra")]["tasks"]] == [1.0] * 4 + [0.0]
+    assert [(t["task"], t["episodes"]) for t in by[("pointmaze-medium", "random")]["tasks"]] == [(1, 20), (2, 5)]
     md = (tmp_path / "out" / "ogbench_tasks.md").read_text()
     assert "## pointmaze-medium · 100k" in md and "| plan2vec/greedy | 100 [100, 100] | 100 [100, 100] | 0 [0, 0]" in md
+    assert "| random | 0 [0, 0] | 0 [0, 0] | – | – | – |" in md
     assert "pointmaze-large" not in md and (tmp_path / "out" / "success_by_ogbench_task.png").stat().st_size > 1000
     assert "[ogbench_tasks.md](ogbench_tasks.md)" in (tmp_path / "out" / "summary.md").read_text()
