@@ -35,11 +35,10 @@ def applies(task: str) -> bool:
 def _episode_tasks(task: str, version: int, kind: str, fingerprint: str) -> dict[int, tuple[int, float]] | None:
     """{episode id: (OGBench task, optimal path length)} of the committed episode set the records played;
     None where that set is not in eval/episodes/ with the records' fingerprint or has no OGBench tasks."""
-    from eval.episodes import EpisodeError, load
-    try:
-        es = load(task, version, kind=kind)
-    except EpisodeError:
+    from eval.episodes import episodes_path, load
+    if not episodes_path(task, version, kind=kind).exists():
         return None
+    es = load(task, version, kind=kind)  # a malformed committed set is an error that names its file
     if es.fingerprint() != fingerprint:
         return None
     out = {}
