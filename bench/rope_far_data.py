@@ -121,6 +121,7 @@ def servo_variant(label: str, results: Path, frames: int) -> dict:
             "episodes_with_a_repeated_frame": (sum(1 for r in recs if r.get("repeated_frames"))
                                                if "repeated_frames" in r0 else None),
             "servo_retries": int((r0.get("agent") or {}).get("servo_retries", 0)),
+            "servo_tta": bool((r0.get("agent") or {}).get("servo_tta", False)),
             "inverse_model_sha": r0.get("inverse_model_sha"), "inverse_model": inv, "code": r0.get("code_version")}
 
 
@@ -187,7 +188,7 @@ def table(kept: dict) -> str:
             rep = v.get("episodes_with_a_repeated_frame")
             head.append(f"| {v['label']} | {v['frames']}, {v['seed']} | {pct(v['success'])} ({v['episodes']}) | "
                         f"{'–' if not f else ' / '.join(f'{x:.3f}' for x in f)} | {'–' if rep is None else rep} | "
-                        f"{v['servo_retries']} | {inv.get('steps', '–')} | "
+                        f"{v['servo_retries']}{' (+ tta)' if v.get('servo_tta') else ''} | {inv.get('steps', '–')} | "
                         f"{cm(inv.get('pick_error_m'))} / {cm(inv.get('place_error_m'))} |")
         head.append("")
     return "\n".join(head)

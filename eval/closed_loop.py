@@ -106,6 +106,9 @@ def check_inputs(cfg: ClosedLoopConfig) -> None:
     if cfg.servo_retries and (not servo_has_candidates(cfg.task) or cfg.inverse.arch not in ("auto", "heatmap")):
         raise SystemExit(f"error: --servo-retries applies to the pick-and-place heatmap servo only (the rope's "
                          f"tiers), not to {cfg.task} with --inverse.arch {cfg.inverse.arch}")
+    if cfg.servo_tta and (not servo_has_candidates(cfg.task) or cfg.inverse.arch not in ("auto", "heatmap")):
+        raise SystemExit(f"error: --servo-tta applies to the pick-and-place heatmap servo only (the rope's "
+                         f"tiers), not to {cfg.task} with --inverse.arch {cfg.inverse.arch}")
     rep_configs(cfg)  # resolves every representation and its config
     data, run = default_data(cfg).resolve(), default_run(cfg).resolve()
     if run == data or data in run.parents:

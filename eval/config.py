@@ -143,6 +143,12 @@ class ClosedLoopConfig:
     Off by default: on the far rope tier's dev episodes it changed no outcome (docs/ROPE.md). In the
     protocol (and a row's label) only when on, and only on tasks whose servo has candidates
     (`sim.traits(task).inverse_model == 'heatmap'`)"""
+    servo_tta: bool = False
+    """learned pick-and-place servo (the rope's heatmap model): average its pick and place maps over the 8
+    symmetries of the square before decoding (test-time augmentation, `eval.pick_place_model.PickPlaceModel.tta`;
+    the model trains with those symmetries as augmentation). A dev knob against the far rope tier's misses
+    just outside the success radius (docs/ROPE.md, "The learned servo near the goal"); off by default, in the
+    protocol (and a row's label) only when on, and only on tasks whose servo has candidates"""
     overwrite: bool = False
     """re-evaluate even when a complete result file exists (otherwise it is reused)"""
     device: str = "auto"

@@ -61,7 +61,7 @@ def evaluate_job(env, ds, es, method: Method, servo_name: str, cfg: ClosedLoopCo
                             revisit_memory=cfg.revisit_memory, revisit_release=cfg.revisit_release)
     planner = build(models)
     localiser = StateLocaliser(oracle_graph) if uses_gt else LocalMetricLocaliser(models, cfg.localise_k)
-    servo = make_servo(servo_name, inverse_path, cfg.device, cfg.servo_retries)
+    servo = make_servo(servo_name, inverse_path, cfg.device, cfg.servo_retries, cfg.servo_tta)
     base = dict(base or {})
     if cfg.cleanup and not uses_gt:  # practise on the clean-up episodes, drop the edges it got stuck on
         from eval.cleanup import clean_up

@@ -104,6 +104,8 @@ def agent_settings(cfg: ClosedLoopConfig) -> dict:
         out["lrta"] = True
     if cfg.servo_retries and servo_has_candidates(cfg.task):
         out["servo_retries"] = cfg.servo_retries
+    if cfg.servo_tta and servo_has_candidates(cfg.task):
+        out["servo_tta"] = True
     return out
 
 

@@ -98,6 +98,14 @@ def d4_transform(a: torch.Tensor, b: torch.Tensor, rc: np.ndarray, k: int, flip:
     return a, b, rc
 
 
+def d4_maps_back(maps: torch.Tensor, k: int, flip: bool) -> torch.Tensor:
+    """The inverse of `d4_transform(·, ·, ·, k, flip)` on maps (B, P, R, R): the maps a transformed pair
+    gives, in the frame of the untransformed pair (k clockwise quarter turns, then the flip)."""
+    if k % 4:
+        maps = torch.rot90(maps, -(k % 4), (-2, -1))
+    return maps.flip(-1) if flip else maps
+
+
 class PickPlaceModel(nn.Module):
     """(B, H, W, 3) uint8 current + target images → (B, 4) pick-and-place actions [pick_x, pick_y,
     place_x, place_y] in table coordinates, clipped to the action bounds."""
@@ -123,6 +131,11 @@ class PickPlaceModel(nn.Module):
         self.register_buffer("grid_r", g.view(1, 1, -1, 1).expand(1, 1, self.res, self.res).contiguous())
         self.register_buffer("grid_c", g.view(1, 1, 1, -1).expand(1, 1, self.res, self.res).contiguous())
         self.info: dict = {}
+        self.tta = False
+        """`predict` averages the pick and the place maps over the 8 symmetries of the square (test-time
+        augmentation: each symmetry of the pair through the net, its maps turned back, the probabilities
+        averaged), so that its prediction is equivariant: a turned pair gives the turned action. Set by the
+        servo (`ClosedLoopConfig.servo_tta`), not saved with the model"""
 
     @property
     def device(self):
@@ -143,6 +156,19 @@ class PickPlaceModel(nn.Module):
     def logits(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Prepared images → (B, 2, res, res) logits of the pick and the place."""
         return self.net(torch.cat([a, b, b - a], 1))
+
+    def tta_logits(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Prepared images → (B, 2, res, res) log of the pick and place probabilities averaged over the 8
+        symmetries of the square (`tta`): logits that `decode` and the pick candidates read as they read
+        the plain ones."""
+        none = np.zeros((len(a), 1, 2))
+        logp = []
+        for t in range(8):
+            ta, tb, _ = d4_transform(a, b, none, t % 4, t >= 4, self.res)
+            lg = d4_maps_back(self.logits(ta, tb), t % 4, t >= 4)
+            logp.append(torch.log_softmax(lg.flatten(2), -1))
+        B, P = a.shape[0], 2
+        return (torch.logsumexp(torch.stack(logp), 0) - np.log(8.0)).view(B, P, self.res, self.res)
 
     def loss(self, current, target, actions: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
         """Cross-entropy of both maps against Gaussians at the true points (one random symmetry of the
@@ -181,9 +207,11 @@ class PickPlaceModel(nn.Module):
     def predict(self, current, target, attempts=None) -> np.ndarray:
         """current, target: (B, H, W, 3) uint8 → (B, 4) float64 actions within the action bounds.
         attempts: per row, 0 for the plain decode, k > 0 for the pick map's k-th candidate
-        (`pick_candidate`: after a missed pick); the place is the plain decode's either way."""
+        (`pick_candidate`: after a missed pick); the place is the plain decode's either way. With `tta`
+        the maps are averaged over the symmetries of the square first."""
         self.eval()
-        lg = self.logits(self._prep(current), self._prep(target))
+        a, b = self._prep(current), self._prep(target)
+        lg = self.tta_logits(a, b) if self.tta else self.logits(a, b)
         rc = self.decode(lg)
         if attempts is not None and np.any(np.asarray(attempts) > 0):
             p = torch.softmax(lg[:, 0].flatten(1), -1).cpu().numpy()

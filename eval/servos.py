@@ -76,7 +76,10 @@ class LearnedServo:
         return list(a)
 
 
-def make_servo(name: str, inverse_model_path: Path | None = None, device: str = "auto", retries: int = 0):
+def make_servo(name: str, inverse_model_path: Path | None = None, device: str = "auto", retries: int = 0,
+               tta: bool = False):
+    """tta: the heatmap model averages its maps over the symmetries of the square (`servo_tta`); other
+    models have no such option and refuse it"""
     if name == "oracle":
         return OracleServo()
     if name == "learned":
@@ -86,5 +89,10 @@ def make_servo(name: str, inverse_model_path: Path | None = None, device: str = 
         from eval.inverse_model import InverseModel
         m = InverseModel.load(inverse_model_path, device)
         obs_kind = "image" if len(m.obs_shape) == 3 else "state"
+        if tta:
+            if not hasattr(m, "tta"):
+                raise ValueError(f"{inverse_model_path}: test-time augmentation (servo_tta) needs the heatmap "
+                                 "pick-and-place model")
+            m.tta = True
         return LearnedServo(m, obs_kind, retries)
     raise ValueError(f"unknown servo {name!r}; known: {', '.join(SERVOS)}")

@@ -54,6 +54,35 @@ def test_decode_one_hot_gives_the_cell_centre_and_predict_stays_in_bounds():
     assert act.shape == (3, 4) and (act >= LOW - 1e-9).all() and (act <= HIGH + 1e-9).all()
 
 
+def _d4_images(x: np.ndarray, k: int, flip: bool) -> np.ndarray:
+    """`d4_transform` on (B, H, W, 3) images."""
+    x = x[:, :, ::-1] if flip else x
+    return np.ascontiguousarray(np.rot90(x, k, axes=(1, 2)))
+
+
+def test_test_time_augmentation_makes_the_prediction_equivariant():
+    """With `tta` a turned or mirrored pair gives the turned or mirrored action (to float precision), for
+    all 8 symmetries; an untrained net alone is far from that (it is what the averaging adds)."""
+    torch.manual_seed(0)
+    size, res = 32, 16
+    m = PickPlaceModel((size, size, 3), LOW, HIGH, VIEW_HALF, res=res, width=8)
+    rng = np.random.default_rng(1)
+    a = rng.integers(0, 256, (4, size, size, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (4, size, size, 3), dtype=np.uint8)
+    worst = {}
+    for tta in (False, True):
+        m.tta = tta
+        rc = m.to_cells(m.predict(a, b).reshape(-1, 2, 2))
+        err = []
+        for t in range(1, 8):
+            k, flip = t % 4, t >= 4
+            want = m.to_table(d4_transform(torch.zeros(1, 1, 2, 2), torch.zeros(1, 1, 2, 2), rc, k, flip, res)[2]).reshape(-1, 4)
+            got = m.predict(_d4_images(a, k, flip), _d4_images(b, k, flip))
+            err.append(np.abs(got - want).max())
+        worst[tta] = max(err)
+    assert worst[True] < 1e-4 and worst[False] > 0.02, worst
+
+
 def test_learns_to_localise_pick_and_place(tmp_path):
     """Images with a mark at the pick (current) and at the place (target): after 150 steps the
     predicted points are within 1 cell (median), against ~4 cells for the best constant; save/load (through
@@ -93,3 +122,44 @@ def test_unreadable_model_file_names_it(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="inverse_model.pt"):
         InverseModel.load(bad)
+
+
+def test_test_time_augmentation_enters_the_protocol_only_when_on_and_is_refused_where_it_cannot_apply(tmp_path):
+    import pytest
+
+    from eval.closed_loop import check_inputs
+    from eval.config import ClosedLoopConfig
+    from eval.jobs import agent_key, agent_settings, settings_label
+    from eval.servos import make_servo
+    assert "servo_tta" not in agent_settings(ClosedLoopConfig(task="rope-far"))  # off: earlier hashes hold
+    on = agent_settings(ClosedLoopConfig(task="rope-far", servo_tta=True))
+    assert on["servo_tta"] is True and settings_label("default", on) == "servo_tta=True"
+    assert agent_key(ClosedLoopConfig(task="rope-far", servo_tta=True)) != agent_key(ClosedLoopConfig(task="rope-far"))
+    with pytest.raises(SystemExit, match="--servo-tta applies to the pick-and-place heatmap servo only"):
+        check_inputs(ClosedLoopConfig(task="pointmaze-medium", servo_tta=True))
+    m = PickPlaceModel((32, 32, 3), LOW, HIGH, VIEW_HALF, res=16, width=8)
+    m.save(tmp_path / "inv.pt")
+    assert make_servo("learned", tmp_path / "inv.pt", "cpu", tta=True).model.tta
+    assert not make_servo("learned", tmp_path / "inv.pt", "cpu").model.tta
+    reg = InverseModel((32, 32, 3), LOW, HIGH)
+    reg.save(tmp_path / "reg.pt")
+    with pytest.raises(ValueError, match="reg.pt: test-time augmentation"):
+        make_servo("learned", tmp_path / "reg.pt", "cpu", tta=True)
+
+
+def test_the_tta_bench_refuses_a_model_without_maps_naming_it(tmp_path, monkeypatch):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    import pytest
+    spec = importlib.util.spec_from_file_location("servo_tta", Path(__file__).parents[1] / "bench" / "servo_tta.py")
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "servo_tta", bench)  # its dataclass looks its module up
+    spec.loader.exec_module(bench)
+    reg = InverseModel((32, 32, 3), LOW, HIGH)
+    reg.save(tmp_path / "reg.pt")
+    with pytest.raises(SystemExit, match="reg.pt: not a heatmap pick-and-place model"):
+        bench.main(["--data", str(tmp_path), "--inverse-model", str(tmp_path / "reg.pt"), "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="missing.pt: no inverse model file"):
+        bench.main(["--inverse-model", str(tmp_path / "missing.pt"), "--out", str(tmp_path)])
