@@ -44,10 +44,13 @@ def row_ablation(rec: dict) -> str:
 def row_key(rec: dict) -> tuple:
     """What makes two results one row (differing only in seed): read from the record's identity, the
     data-set size (a method at 100k and at 1M frames is two rows) and, for the learned servo, the range of
-    its inverse model's training pairs (a row made with an earlier servo is not pooled with a re-run)."""
+    its inverse model's training pairs (a row made with an earlier servo is not pooled with a re-run). A
+    graph run's config hash is read through eval.representations.row_config_hash (a budget the rule set is
+    the rule, whatever number it gave)."""
+    from eval.representations import row_config_hash
     ident = rec.get("identity") or {}
     rep = ident.get("representation") or {}
-    return (rec["task"], rec["method"], rec["servo"], row_ablation(rec), rep.get("config_hash"),
+    return (rec["task"], rec["method"], rec["servo"], row_ablation(rec), row_config_hash(rep),
             json.dumps((ident.get("planner") or {}).get("settings", {}), sort_keys=True),
             rec.get("protocol_hash"), rec.get("episodes_fingerprint"), rec.get("episode_set", "test"),
             rec.get("data_frames"), servo_pairs(rec))

@@ -12,6 +12,7 @@ into every result record, so a retrained representation never reuses old results
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -33,12 +34,48 @@ _GRAPH_RUN_NON_SEMANTIC = ("data", "out", "resume", "device", "threads", "figure
 _GRAPH_RUN_NESTED_NON_SEMANTIC = ("seed", "device", "threads", "progress")
 
 
-def graph_run_semantic_config(cfg: dict) -> dict:
+def graph_run_semantic_config(cfg: dict, budget: dict | None = None) -> dict:
     """The part of a graph run's config.json `config` that says what is learned: paths, resume, figures
-    and progress left out at the top, seeds and run settings at every level."""
+    and progress left out at the top, seeds and run settings at every level. `budget` (config.json's
+    `budget`): where the value-iteration budget rule set `vi.updates` (its `given` is None), the updates
+    enter as given (None: the rule), not as the number the rule gave on this run's graph. The rule is the
+    setting and its number an output: seeds of one setting measure different hop ranges (the large maze's
+    seed 2: 12000 updates, seeds 0-1: 14000), and they are one row."""
     def strip(d):
         return {k: strip(v) if isinstance(v, dict) else v for k, v in d.items() if k not in _GRAPH_RUN_NESTED_NON_SEMANTIC}
-    return strip({k: v for k, v in cfg.items() if k not in _GRAPH_RUN_NON_SEMANTIC})
+    sem = strip({k: v for k, v in cfg.items() if k not in _GRAPH_RUN_NON_SEMANTIC})
+    if budget and "given" in budget and isinstance(sem.get("vi"), dict):
+        sem["vi"] = {**sem["vi"], "updates": budget["given"]}
+    return sem
+
+
+def semantic_hash(sem: dict) -> str:
+    """The config hash of a graph run's semantic config (graph_run_semantic_config)."""
+    return hashlib.sha256(json.dumps(sem, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+# records written before a rule-set budget entered the hash as the rule carry the hash with the number the
+# rule gave; each is mapped to today's hash of its setting (the file holds, per old hash, the semantic
+# config that reproduces it: tests/test_registry.py checks both hashes)
+HASH_ALIASES_FILE = Path(__file__).with_name("graph_run_hash_aliases.json")
+
+
+@functools.lru_cache(maxsize=1)
+def _hash_aliases() -> dict[str, str]:
+    try:
+        entries = json.loads(HASH_ALIASES_FILE.read_text())["aliases"]
+        return {e["old"]: e["new"] for e in entries}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise RepresentationError(f"{HASH_ALIASES_FILE}: unreadable ({type(e).__name__}: {e})") from e
+
+
+def row_config_hash(rep: dict | None) -> str | None:
+    """The config hash a result record's representation identity pools under: a graph run's hash taken
+    before the budget rule entered it as the rule reads as today's hash of the same setting."""
+    h = (rep or {}).get("config_hash")
+    if h is None or not str((rep or {}).get("source", "")).startswith("builtin (graph run"):
+        return h
+    return _hash_aliases().get(h, h)
 
 
 _GRAPH_RUN_FILES = {"plan2vec": ("local_metric.pt", "graph.npz", "global_metric.pt", "node_latents.npy"),
@@ -168,7 +205,8 @@ _PHI_NEUTRAL = {"reward": "binary", "variant": "hard", "latent_dim": 8}
 
 def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
     cfg = (models.config or {}).get("config", {})
-    sem = graph_run_semantic_config(cfg if name == "plan2vec" else {**cfg, **_PHI_NEUTRAL})
+    sem = graph_run_semantic_config(cfg if name == "plan2vec" else {**cfg, **_PHI_NEUTRAL},
+                                    (models.config or {}).get("budget"))
     summary = {}
     if (Path(run_dir) / "summary.json").exists():
         try:
@@ -179,7 +217,7 @@ def _graph_run_identity(name: str, run_dir: Path, models) -> dict:
     train_s = sum(v for k, v in secs.items() if k in ("local_metric", "graph", "value_iteration", "final_embed")) \
         if name == "plan2vec" else sum(v for k, v in secs.items() if k in ("local_metric", "graph"))
     return {"name": name, "source": "builtin (graph run: plan2vec.train)",
-            "config_hash": hashlib.sha256(json.dumps(sem, sort_keys=True, default=str).encode()).hexdigest()[:12],
+            "config_hash": semantic_hash(sem),
             "config_diff": {}, "files_hash": graph_run_files_hash(name, run_dir), "folder": str(run_dir),
             "seed": cfg.get("seed"), "code_version": (models.config or {}).get("code_version"),
             "train_seconds": round(float(train_s), 1) if secs else None,

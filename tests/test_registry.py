@@ -262,6 +262,51 @@ def test_local_metrics_config_hash_leaves_out_phis_settings_and_plan2vecs_keeps_
     assert _graph_run_identity("local-metric", tmp_path, other)["config_hash"] != ids["local-metric", 8]
 
 
+def test_a_budget_the_rule_set_is_the_rule_in_the_config_hash(tmp_path):
+    """Seeds of one setting whose graphs give the budget rule different hop ranges (12000 and 14000 updates)
+    are one row; a budget given by hand is another setting; a run from before the rule keeps its hash."""
+    from types import SimpleNamespace
+
+    from eval.representations import _graph_run_identity
+    base = {"seed": 0, "reward": "binary", "variant": "hard", "latent_dim": 32, "vi": {"updates": 14000, "lr": 1e-3}}
+
+    def h(name, updates, given, budget=True):
+        cfg = {**base, "vi": {**base["vi"], "updates": updates}}
+        models = SimpleNamespace(config={"config": cfg, **({"budget": {"updates": updates, "given": given}}
+                                                            if budget else {})})
+        return _graph_run_identity(name, tmp_path, models)["config_hash"]
+    for name in ("plan2vec", "local-metric"):
+        assert h(name, 12000, None) == h(name, 14000, None)
+        assert h(name, 14000, 14000) != h(name, 14000, None)
+        assert h(name, 12000, None, budget=False) != h(name, 14000, None, budget=False)
+
+
+def test_the_hash_aliases_reproduce_both_hashes_and_pool_the_seeds_of_a_setting():
+    """Each alias's semantic config gives its old hash (the rule's number in it) and, with the budget the
+    rule's, its new one; every committed rule-era graph run's budget is the rule's number (so reading its
+    records' hashes through the aliases is right); the large maze's seed 2 (12000 updates) pools with
+    seeds 0-1 (14000)."""
+    import json
+    from pathlib import Path
+
+    from eval.representations import (HASH_ALIASES_FILE, graph_run_semantic_config, row_config_hash,
+                                      semantic_hash)
+    from plan2vec.train import budget_updates
+    entries = json.loads(HASH_ALIASES_FILE.read_text())["aliases"]
+    assert len(entries) >= 10
+    for e in entries:
+        assert semantic_hash(e["semantic_config"]) == e["old"]
+        assert semantic_hash(graph_run_semantic_config(e["semantic_config"], {"given": None})) == e["new"]
+        assert e["semantic_config"]["vi"]["updates"] == e["updates"]
+    runs = json.loads((Path(__file__).parents[1] / "leaderboard/records/graph_runs.json").read_text())
+    for key, r in runs.items():
+        assert r["updates"] == budget_updates(r["n_nodes"], r["hop_range_p99"]), key
+    src = "builtin (graph run: plan2vec.train)"
+    seed2, seeds01 = ({"config_hash": h, "source": src} for h in ("9f2de090cc22", "3278b2500d48"))
+    assert row_config_hash(seed2) == row_config_hash(seeds01) != "3278b2500d48"
+    assert row_config_hash({"config_hash": "9f2de090cc22", "source": "builtin"}) == "9f2de090cc22"
+
+
 def test_content_digest_reads_contents_falls_back_to_bytes_and_sees_a_replaced_file(tmp_path):
     import os
 
