@@ -46,7 +46,7 @@ def measure(cfg: ServoTTAConfig) -> dict:
     import torch
 
     from collect.dataset import open_dataset
-    from eval.inverse_model import InverseModel, PairSampler, pick_place_errors
+    from eval.inverse_model import InverseModel, pick_place_errors, predict_pairs, validation_pairs
 
     model = InverseModel.load(cfg.inverse_model, "cpu")
     if not hasattr(model, "tta"):
@@ -58,16 +58,14 @@ def measure(cfg: ServoTTAConfig) -> dict:
     ds = open_dataset(cfg.data)
     torch.set_num_threads(int(info["config"].get("threads") or 2))
     X = ds.images
-    val = PairSampler(ds, "val", int(info["k_max"]), info["target"], int(info["config"]["seed"]) + 1,
-                      model.action_low, model.action_high)
-    i, j, y = val.sample(int(info["config"]["val_pairs"]))
+    i, j, y = validation_pairs(ds, int(info["k_max"]), info["target"], int(info["config"]["seed"]) + 1,
+                               int(info["config"]["val_pairs"]), model.action_low, model.action_high)
     out = {"inverse_model": str(cfg.inverse_model), "data": str(cfg.data), "n_frames": len(ds),
            "inverse_model_sha": hashlib.sha256(Path(cfg.inverse_model).read_bytes()).hexdigest()[:12],
            "steps": info.get("steps"), "val_pairs": len(i), "variants": {}}
     for tta in (False, True):
         model.tta = tta
-        pred = np.concatenate([model.predict(np.asarray(X[i[s:s + 256]]), np.asarray(X[j[s:s + 256]]))
-                               for s in range(0, len(i), 256)])
+        pred = predict_pairs(model, X, i, j)
         errs = pick_place_errors(ds, i, pred, y)
         a, b = np.asarray(X[i[:1]]), np.asarray(X[j[:1]])
         model.predict(a, b)
@@ -101,12 +99,18 @@ def main(argv=None) -> dict:
     cfg = tyro.cli(ServoTTAConfig, args=argv)
     if not Path(cfg.inverse_model).is_file():
         raise SystemExit(f"error: {cfg.inverse_model}: no inverse model file")
+    from collect.dataset import DatasetError
+    path = Path(cfg.out) / "servo_tta.json"
+    try:  # read before minutes of predictions: a corrupt table is an error naming it, not a traceback
+        kept = json.loads(path.read_text()) if path.exists() else {"entries": []}
+        if not isinstance(kept.get("entries"), list):
+            raise ValueError("no list of entries")
+    except (ValueError, AttributeError) as e:
+        raise SystemExit(f"error: {path}: unreadable ({e}); move it aside to start a new table")
     try:
         entry = measure(cfg)
-    except ValueError as e:
+    except (ValueError, DatasetError) as e:
         raise SystemExit(f"error: {e}")
-    path = Path(cfg.out) / "servo_tta.json"
-    kept = json.loads(path.read_text()) if path.exists() else {"entries": []}
     kept["entries"] = [e for e in kept["entries"] if e["inverse_model_sha"] != entry["inverse_model_sha"]] + [entry]
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(kept, indent=1) + "\n")

@@ -291,6 +291,18 @@ def _obs_array(ds, obs: str):
     return ds.images if obs == "image" else ds.states
 
 
+def validation_pairs(ds, k_max: int, target: str, seed: int, n: int, low, high):
+    """The validation pairs a training report scores: `n` pairs of ds's validation split drawn with `seed`
+    (the training's seed + 1); (i, j, y)."""
+    return PairSampler(ds, "val", k_max, target, seed, low, high).sample(n)
+
+
+def predict_pairs(model, X, i: np.ndarray, j: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """model.predict over the pairs (X[i], X[j]) in chunks of `chunk` pairs: (len(i), A)."""
+    return np.concatenate([model.predict(np.asarray(X[i[s:s + chunk]]), np.asarray(X[j[s:s + chunk]]))
+                           for s in range(0, len(i), chunk)])
+
+
 def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = True) -> InverseModel:
     """Train on ds's training split; writes out_path (.pt) and its .json report; returns the model."""
     from tqdm import tqdm
@@ -332,10 +344,8 @@ def train_inverse_model(ds, cfg: InverseModelConfig, out_path, progress: bool = 
         if len(losses) % 50 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
     model.eval()
-    val = PairSampler(ds, "val", k_max, target, cfg.seed + 1, low, high)
-    i, j, y = val.sample(cfg.val_pairs)
-    pred = np.concatenate([model.predict(np.asarray(X[i[s:s + 256]]), np.asarray(X[j[s:s + 256]]))
-                           for s in range(0, len(i), 256)])
+    i, j, y = validation_pairs(ds, k_max, target, cfg.seed + 1, cfg.val_pairs, low, high)
+    pred = predict_pairs(model, X, i, j)
     yn, pn = (y - mid) / half, (pred - mid) / half
     ytrain = train.sample(5000)[2]
     const = (ytrain.mean(0) - mid) / half

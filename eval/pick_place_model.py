@@ -84,22 +84,27 @@ def pick_candidate(p: np.ndarray, first: np.ndarray, k: int, res: int) -> np.nda
     return tried[-1]
 
 
+def d4_images(x: torch.Tensor, k: int, flip: bool) -> torch.Tensor:
+    """One of the 8 symmetries of the square on images (B, C, R, R): a left-right flip if `flip`, then k
+    counter-clockwise quarter turns (`torch.rot90(·, 1, (-2, -1))`); `d4_maps_back` undoes it."""
+    if flip:
+        x = x.flip(-1)
+    return torch.rot90(x, k % 4, (-2, -1)) if k % 4 else x
+
+
 def d4_transform(a: torch.Tensor, b: torch.Tensor, rc: np.ndarray, k: int, flip: bool, res: int):
-    """One of the 8 symmetries of the square on images (B, C, R, R) and points rc (B, P, 2) =
-    continuous (row, col) at resolution `res`: a left-right flip (c → res − c) if `flip`, then k
-    counter-clockwise quarter turns ((r, c) → (res − c, r), as `torch.rot90(·, 1, (-2, -1))`)."""
+    """`d4_images` on both images (B, C, R, R) and the same symmetry on points rc (B, P, 2) =
+    continuous (row, col) at resolution `res`: c → res − c if `flip`, then k times (r, c) → (res − c, r)."""
     rc = np.array(rc, dtype=np.float64, copy=True)
     if flip:
-        a, b = a.flip(-1), b.flip(-1)
         rc[..., 1] = res - rc[..., 1]
     for _ in range(k % 4):
-        a, b = torch.rot90(a, 1, (-2, -1)), torch.rot90(b, 1, (-2, -1))
         rc = np.stack([res - rc[..., 1], rc[..., 0]], -1)
-    return a, b, rc
+    return d4_images(a, k, flip), d4_images(b, k, flip), rc
 
 
 def d4_maps_back(maps: torch.Tensor, k: int, flip: bool) -> torch.Tensor:
-    """The inverse of `d4_transform(·, ·, ·, k, flip)` on maps (B, P, R, R): the maps a transformed pair
+    """The inverse of `d4_images(·, k, flip)` on maps (B, P, R, R): the maps a transformed pair
     gives, in the frame of the untransformed pair (k clockwise quarter turns, then the flip)."""
     if k % 4:
         maps = torch.rot90(maps, -(k % 4), (-2, -1))
@@ -161,11 +166,10 @@ class PickPlaceModel(nn.Module):
         """Prepared images → (B, 2, res, res) log of the pick and place probabilities averaged over the 8
         symmetries of the square (`tta`): logits that `decode` and the pick candidates read as they read
         the plain ones."""
-        none = np.zeros((len(a), 1, 2))
         logp = []
         for t in range(8):
-            ta, tb, _ = d4_transform(a, b, none, t % 4, t >= 4, self.res)
-            lg = d4_maps_back(self.logits(ta, tb), t % 4, t >= 4)
+            k, flip = t % 4, t >= 4
+            lg = d4_maps_back(self.logits(d4_images(a, k, flip), d4_images(b, k, flip)), k, flip)
             logp.append(torch.log_softmax(lg.flatten(2), -1))
         B, P = a.shape[0], 2
         return (torch.logsumexp(torch.stack(logp), 0) - np.log(8.0)).view(B, P, self.res, self.res)

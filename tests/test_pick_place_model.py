@@ -163,3 +163,40 @@ def test_the_tta_bench_refuses_a_model_without_maps_naming_it(tmp_path, monkeypa
         bench.main(["--data", str(tmp_path), "--inverse-model", str(tmp_path / "reg.pt"), "--out", str(tmp_path)])
     with pytest.raises(SystemExit, match="missing.pt: no inverse model file"):
         bench.main(["--inverse-model", str(tmp_path / "missing.pt"), "--out", str(tmp_path)])
+
+
+def test_the_tta_bench_names_a_corrupt_table_and_a_data_set_it_cannot_open(tmp_path, monkeypatch):
+    """A corrupt servo_tta.json is an error naming it, before any prediction; a data folder that is no data
+    set is an error naming the folder (not a traceback); the corrupt table is left as it was."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("servo_tta", Path(__file__).parents[1] / "bench" / "servo_tta.py")
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "servo_tta", bench)
+    spec.loader.exec_module(bench)
+    m = PickPlaceModel((32, 32, 3), LOW, HIGH, VIEW_HALF, res=16)
+    m.info = {"k_max": 1, "target": "first", "config": {"seed": 0, "val_pairs": 8, "threads": 1}}
+    m.save(tmp_path / "hm.pt")
+    args = ["--inverse-model", str(tmp_path / "hm.pt"), "--out", str(tmp_path / "out")]
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "servo_tta.json").write_text("{not json")
+    with pytest.raises(SystemExit, match=r"servo_tta.json: unreadable"):
+        bench.main(["--data", str(tmp_path / "nodata")] + args)
+    assert (tmp_path / "out" / "servo_tta.json").read_text() == "{not json"
+    (tmp_path / "out" / "servo_tta.json").unlink()
+    (tmp_path / "nodata").mkdir()
+    with pytest.raises(SystemExit, match=r"nodata"):
+        bench.main(["--data", str(tmp_path / "nodata")] + args)
+
+
+@pytest.mark.parametrize("t", range(8))
+def test_maps_back_undoes_each_image_symmetry(t):
+    """`d4_maps_back` is the inverse of `d4_images` for each of the 8 symmetries, and no two symmetries
+    give the same image of an asymmetric pattern."""
+    from eval.pick_place_model import d4_images, d4_maps_back
+    x = torch.arange(2 * 3 * 5 * 5, dtype=torch.float32).view(2, 3, 5, 5)
+    assert torch.equal(d4_maps_back(d4_images(x, t % 4, t >= 4), t % 4, t >= 4), x)
+    others = [d4_images(x, u % 4, u >= 4) for u in range(8) if u != t]
+    assert not any(torch.equal(d4_images(x, t % 4, t >= 4), o) for o in others)
