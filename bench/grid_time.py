@@ -135,7 +135,9 @@ def keep(path: Path, out: Path, name: str | None = None) -> Path:
                      # evaluation processes; runs before eval/leaderboard.py recorded them evaluated in one
                      "eval_processes": _int_field(path, r, "eval_processes"),
                      # eval.closed_loop.EVAL_COST_VERSION; runs before it was recorded: 1
-                     "eval_cost_version": _int_field(path, r, "eval_cost_version")})
+                     "eval_cost_version": _int_field(path, r, "eval_cost_version"),
+                     # a run killed midway (eval/leaderboard.py save_partial): the job it was in
+                     **({"interrupted": r["interrupted"]} if r.get("interrupted") else {})})
     if not kept:
         raise SystemExit(f"error: {path}: every job reused its results and trained nothing; no timing to keep")
     if name is None:

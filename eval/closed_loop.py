@@ -164,10 +164,17 @@ def smaller_data_set(data: Path, frames: int) -> Path | None:
     return best[1] if best else None
 
 
-def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict]:
-    """Make whatever is missing; returns (data, run or None, inverse model or None, seconds per stage)."""
+def prepare(cfg: ClosedLoopConfig, on_stage=None) -> tuple[Path, Path | None, Path | None, dict]:
+    """Make whatever is missing; returns (data, run or None, inverse model or None, seconds per stage).
+    `on_stage(seconds)`, when given, is called with the stages finished so far after each one (the grid
+    keeps them, so that a job killed midway keeps the time of what it finished)."""
     check_inputs(cfg)
     seconds = {}
+
+    def finished(stage: str, secs: float) -> None:
+        seconds[stage] = secs
+        if on_stage is not None:
+            on_stage(dict(seconds))
     data = default_data(cfg)
     if not _complete_data(data):
         if not cfg.prepare:
@@ -185,7 +192,7 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
         except GrowFromError as e:  # a folder named like a smaller set that is another collection
             print(f"[main job] {e}: collecting every shard", flush=True)
             collect(dc_replace(cc, grow_from=None), out=data, progress=cfg.progress)
-        seconds["collect"] = round(time.time() - t, 1)
+        finished("collect", round(time.time() - t, 1))
     run = default_run(cfg) if (needs_run(cfg) or cfg.run or (needs_inverse(cfg) and not cfg.inverse_model)) else None
     if needs_run(cfg) and (run / "node_latents.npy").exists() and cfg.prepare:
         from plan2vec.train import phi_stale_reason, set_phi_aside
@@ -201,7 +208,7 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
         t = time.time()
         print(f"[main job] training the graph run (local metric, graph, plan2vec) into {run}", flush=True)
         train(train_config(cfg, data, run))
-        seconds["train"] = round(time.time() - t, 1)
+        finished("train", round(time.time() - t, 1))
     reps = rep_configs(cfg)
     if reps:
         from collect.dataset import open_dataset
@@ -212,7 +219,7 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
         for name, rc in reps.items():
             _, secs = ensure_trained(name, ds, run, rc, cfg.seed, cfg.prepare)
             if secs is not None:
-                seconds[f"rep:{name}"] = secs
+                finished(f"rep:{name}", secs)
     inv = None
     if needs_inverse(cfg):
         inv = Path(cfg.inverse_model) if cfg.inverse_model else run / "inverse_model.pt"
@@ -232,7 +239,7 @@ def prepare(cfg: ClosedLoopConfig) -> tuple[Path, Path | None, Path | None, dict
             icfg = InverseModelConfig(**{**asdict(cfg.inverse), "seed": cfg.seed, "device": cfg.device,
                                          "threads": cfg.threads})
             train_inverse_model(open_dataset(data), icfg, inv, progress=cfg.progress)
-            seconds["inverse_model"] = round(time.time() - t, 1)
+            finished("inverse_model", round(time.time() - t, 1))
     return data, run, inv, seconds
 
 

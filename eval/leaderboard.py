@@ -29,6 +29,7 @@ if __package__ in (None, ""):  # run as a script: import the repo's packages, no
     sys.path.insert(0, _root)
 
 import csv
+import functools
 import io
 import json
 import time
@@ -510,11 +511,11 @@ def share_graph_run(main: Path, run: Path, config: dict) -> bool:
     return True
 
 
-def _run_job(cl, threads: int | None = None, after=None, share: Path | None = None) -> dict:
+def _run_job(cl, threads: int | None = None, after=None, share: Path | None = None, on_stage=None) -> dict:
     """prepare + evaluate one closed-loop job; returns its seconds per stage. As a Ray task: `threads`
     = its CPUs (torch threads, and those of a training it starts); `after` is the result of the job it
     waited for (Ray passes it once that job is done) and is not used. `share`: the default run whose local
-    metric and graph the job's run takes (share_graph_run)."""
+    metric and graph the job's run takes (share_graph_run). `on_stage`: see eval.closed_loop.prepare."""
     import dataclasses
 
     from eval.closed_loop import prepare
@@ -533,7 +534,7 @@ def _run_job(cl, threads: int | None = None, after=None, share: Path | None = No
         os.environ["OMP_NUM_THREADS"] = str(threads)  # for the trainings it starts as subprocesses
         cl = dataclasses.replace(cl, threads=threads, eval_workers=cl.eval_workers or threads)  # the CPUs it holds
     try:
-        data, run, inv, secs = prepare(cl)
+        data, run, inv, secs = prepare(cl, on_stage)
         done = evaluate(cl, data, run, inv)
         secs["evaluated"] = sum(not d.get("reused") for d in done)  # results evaluated now (not reused)
     except SystemExit as e:  # closed_loop's error exit would end a Ray worker: report it instead
@@ -628,10 +629,13 @@ def run_grid(cfg: LeaderboardConfig) -> dict:
     if cfg.backend == "ray":
         return _run_grid_ray(cfg, jobs)
     timings, failed = {}, []
+    t_run = time.time()
     for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
         label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
+        keep_partial = functools.partial(save_partial, cfg, timings, label, t_run)
+        keep_partial({})
         try:
-            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl))
+            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl), on_stage=keep_partial)
         except (SystemExit, Exception) as e:
             failed.append(f"{label}: {_last_line(e)}")
             print(f"[leaderboard] {label} FAILED: {e}", flush=True)
@@ -703,17 +707,60 @@ def grid_jobs(cfg: LeaderboardConfig) -> list[tuple]:
     return jobs
 
 
-def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:
-    """Add one `--run` to `path`: the grid is often run in parts (tasks, then ablations), so the file
-    keeps every run (`runs`: its seconds, jobs, config, CPU count, code version), `jobs` = the latest
-    timing of each job over all runs, and `total_s` = the sum of the runs' wall times."""
+PARTIAL_TIMINGS = "run_timings.partial.json"  # beside run_timings.json while a local --run is under way
+
+
+def _timing_run(timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:
     import os
 
     from eval.evaluation import EVAL_COST_VERSION
-    run = {"total_s": round(seconds, 1), "jobs": timings, "config": asdict(cfg), "cpu_count": os.cpu_count(),
-           "eval_cost_version": EVAL_COST_VERSION,
-           "eval_processes": (cfg.eval_workers or os.cpu_count() or 1) if cfg.backend == "local" else cfg.job_cpus,
-           "code_version": code_version(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    return {"total_s": round(seconds, 1), "jobs": timings, "config": asdict(cfg), "cpu_count": os.cpu_count(),
+            "eval_cost_version": EVAL_COST_VERSION,
+            "eval_processes": (cfg.eval_workers or os.cpu_count() or 1) if cfg.backend == "local" else cfg.job_cpus,
+            "code_version": code_version(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+def save_partial(cfg: LeaderboardConfig, timings: dict, label: str, t_run: float, stages: dict) -> None:
+    """While a local --run goes on, after each stage: the jobs finished so far and the stages the current
+    job `label` has finished, as an interrupted run in `cfg.out/run_timings.partial.json`. A grid killed
+    midway (a session's end) so keeps them; the next --run folds them into run_timings.json
+    (`fold_partial`). The current job's evaluation counts as none (`evaluated` 0): results it finished
+    are reused by the next run, and their evaluation time is not kept."""
+    cur = {**stages, "evaluated": 0, "total": round(sum(stages.values()), 1)}
+    run = _timing_run({**timings, label: cur}, time.time() - t_run, cfg)
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    atomic_write_json(Path(cfg.out) / PARTIAL_TIMINGS, {**run, "interrupted": label})
+
+
+def fold_partial(out: Path) -> bool:
+    """Fold a `run_timings.partial.json` left by a killed --run into `out/run_timings.json` as one run
+    marked `interrupted` (the job it was in); returns whether there was one. An unreadable one is an
+    error naming it."""
+    part = Path(out) / PARTIAL_TIMINGS
+    if not part.exists():
+        return False
+    try:
+        run = json.loads(part.read_text())
+        if not isinstance(run.get("jobs"), dict):
+            raise ValueError("no 'jobs'")
+    except (OSError, ValueError, AttributeError) as e:
+        raise SystemExit(f"error: {part}: not a readable partial timing file ({e}); move it away to go on")
+    _append_run(Path(out) / "run_timings.json", run)
+    part.unlink()
+    return True
+
+
+def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:
+    """Add one `--run` to `path`: the grid is often run in parts (tasks, then ablations), so the file
+    keeps every run (`runs`: its seconds, jobs, config, CPU count, code version), `jobs` = the latest
+    timing of each job over all runs, and `total_s` = the sum of the runs' wall times. The run's partial
+    file (save_partial) is removed once its timings are in."""
+    out = _append_run(path, _timing_run(timings, seconds, cfg))
+    (Path(path).parent / PARTIAL_TIMINGS).unlink(missing_ok=True)
+    return out
+
+
+def _append_run(path: Path, run: dict) -> dict:
     runs = []
     if path.exists():
         try:
@@ -829,6 +876,9 @@ def main(argv=None) -> list[dict]:
         if to_records and not cfg.allow_dirty and code_version().endswith("-dirty"):
             raise SystemExit("error: the working tree has uncommitted changes; commit them so every record names "
                              "the code that made it, or pass --allow-dirty (the rows then say '-dirty')")
+        if fold_partial(Path(cfg.out)):
+            print(f"[leaderboard] {Path(cfg.out) / PARTIAL_TIMINGS}: the timings of an interrupted --run, folded "
+                  f"into {Path(cfg.out) / 'run_timings.json'}", flush=True)
         t0 = time.time()
         keep = (lambda: commit_records(run_results(cfg), RECORDS, cfg.allow_dirty)) if to_records else (lambda: None)
         try:

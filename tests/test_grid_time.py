@@ -319,3 +319,47 @@ def test_a_servo_trained_again_replaces_only_the_share_of_the_evaluation_it_redi
     # evaluations: 400 s for 4 results, then 100 s for 2 of them: 2 × (200 × 0.5 + 50)
     assert j["stages"] == {"train": 600.0, "inverse_model": 200.0, "evaluate": 300.0}
     assert j["total"] == pytest.approx(1100.0) and j["runs"] == 2
+
+
+def test_a_grid_killed_midway_keeps_the_stages_it_finished_and_the_resumed_run_adds_the_rest(gt, tmp_path,
+                                                                                               monkeypatch):
+    """A local --run writes its finished jobs and the current job's finished stages after each stage
+    (run_timings.partial.json); killed there, the next --run folds them into run_timings.json as an
+    interrupted run, and the kept job is the stages of both parts, the evaluation the resumed part's."""
+    import eval.leaderboard as lb
+    out = tmp_path / "lb"
+    cfg = lb.LeaderboardConfig(tasks=("pointmass-ring",), seeds=(1, 2), out=out, methods=("plan2vec/greedy",),
+                               servos=("learned",), escape_off=False, ablations=False,
+                               root=tmp_path, results=tmp_path / "results")
+    calls = []
+
+    def fake_job(cl, threads=None, after=None, share=None, on_stage=None):
+        calls.append(cl.seed)
+        if cl.seed == 1:
+            return {"collect": 5.0, "train": 300.0, "evaluated": 1, "total": 500.0}
+        on_stage({"collect": 6.0})
+        on_stage({"collect": 6.0, "train": 310.0})
+        raise KeyboardInterrupt  # killed in its next stage
+    monkeypatch.setattr(lb, "_run_job", fake_job)
+    with pytest.raises(KeyboardInterrupt):
+        lb.run_grid(cfg)
+    assert calls == [1, 2] and not (out / "run_timings.json").exists()
+    part = json.loads((out / lb.PARTIAL_TIMINGS).read_text())
+    assert part["interrupted"] == "pointmass-ring/seed2"
+    assert part["jobs"]["pointmass-ring/seed1"]["total"] == 500.0
+    assert part["jobs"]["pointmass-ring/seed2"] == {"collect": 6.0, "train": 310.0, "evaluated": 0, "total": 316.0}
+    assert lb.fold_partial(out) and not (out / lb.PARTIAL_TIMINGS).exists() and not lb.fold_partial(out)
+    # the resumed run: seed 1 reused everything, seed 2 trained a baseline and evaluated
+    lb.record_timings(out / "run_timings.json", {"pointmass-ring/seed1": {"evaluated": 0, "total": 3.0},
+                                                 "pointmass-ring/seed2": {"rep:crl": 100.0, "evaluated": 1,
+                                                                          "total": 700.0}}, 710.0, cfg)
+    runs = json.loads((out / "run_timings.json").read_text())["runs"]
+    assert [r.get("interrupted") for r in runs] == ["pointmass-ring/seed2", None]
+    kept = json.loads(gt.keep(out / "run_timings.json", tmp_path / "timings", "k").read_text())
+    assert kept["runs"][0]["interrupted"] == "pointmass-ring/seed2"
+    by = {j["seed"]: j for j in gt.load(tmp_path / "timings")}
+    assert by[2]["stages"] == {"collect": 6.0, "train": 310.0, "rep:crl": 100.0, "evaluate": 600.0}
+    assert by[1]["stages"] == {"collect": 5.0, "train": 300.0, "evaluate": 195.0}
+    (out / lb.PARTIAL_TIMINGS).write_text("{broken")
+    with pytest.raises(SystemExit, match=r"run_timings.partial.json: not a readable partial timing file"):
+        lb.fold_partial(out)

@@ -231,6 +231,7 @@ def test_leaderboard_sweep_on_ray_equals_local(cluster, tmp_path):
     main(local)
     # each job counts the results it evaluated (oracle and random, oracle servo); resumed, it reuses them all
     assert [j["evaluated"] for j in json.loads((loc_dir / "lb" / "run_timings.json").read_text())["jobs"].values()] == [2, 2]
+    assert not (loc_dir / "lb" / "run_timings.partial.json").exists()  # the finished run's timings are in
     main(local)
     again = json.loads((loc_dir / "lb" / "run_timings.json").read_text())["runs"][-1]["jobs"]
     assert [j["evaluated"] for j in again.values()] == [0, 0]
