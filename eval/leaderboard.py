@@ -622,20 +622,23 @@ def applies(method: str, task: str) -> bool:
     return not (method == "gt-greedy" and not sim.traits(task).position_dims)
 
 
-def run_grid(cfg: LeaderboardConfig) -> dict:
+def run_grid(cfg: LeaderboardConfig, progress=None) -> dict:
     """Run every (task, seed) of the grid through eval/closed_loop.py's Python API; returns timings.
-    --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same."""
+    --backend ray runs the jobs as Ray tasks (`_run_grid_ray`); the result files are the same.
+    `progress(timings, label, stages)` (local backend): called before each job and after each of its
+    stages with the jobs finished so far (main: `save_partial`)."""
     jobs = grid_jobs(cfg)
     if cfg.backend == "ray":
         return _run_grid_ray(cfg, jobs)
     timings, failed = {}, []
-    t_run = time.time()
     for task, seed, tag, cl in jobs:  # a failed job does not stop the others (as under Ray)
         label = f"{task}/seed{seed}{'-' + tag if tag else ''}"
-        keep_partial = functools.partial(save_partial, cfg, timings, label, t_run)
-        keep_partial({})
+        stage = {}
+        if progress is not None:  # the finished jobs and this job's finished stages, after each stage
+            stage = {"on_stage": functools.partial(progress, timings, label)}
+            stage["on_stage"]({})
         try:
-            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl), on_stage=keep_partial)
+            secs = _run_job(cl, cfg.threads, share=_shares(tag, cl), **stage)
         except (SystemExit, Exception) as e:
             failed.append(f"{label}: {_last_line(e)}")
             print(f"[leaderboard] {label} FAILED: {e}", flush=True)
@@ -720,7 +723,7 @@ def _timing_run(timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:
             "code_version": code_version(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
 
-def save_partial(cfg: LeaderboardConfig, timings: dict, label: str, t_run: float, stages: dict) -> None:
+def save_partial(cfg: LeaderboardConfig, t_run: float, timings: dict, label: str, stages: dict) -> None:
     """While a local --run goes on, after each stage: the jobs finished so far and the stages the current
     job `label` has finished, as an interrupted run in `cfg.out/run_timings.partial.json`. A grid killed
     midway (a session's end) so keeps them; the next --run folds them into run_timings.json
@@ -882,7 +885,7 @@ def main(argv=None) -> list[dict]:
         t0 = time.time()
         keep = (lambda: commit_records(run_results(cfg), RECORDS, cfg.allow_dirty)) if to_records else (lambda: None)
         try:
-            timings = run_grid(cfg)
+            timings = run_grid(cfg, functools.partial(save_partial, cfg, t0))
         except GridFailed as e:  # keep what finished: its timings, records and tables; then fail
             record_timings(Path(cfg.out) / "run_timings.json", e.timings, time.time() - t0, cfg)
             keep()

@@ -341,8 +341,10 @@ def test_a_grid_killed_midway_keeps_the_stages_it_finished_and_the_resumed_run_a
         on_stage({"collect": 6.0, "train": 310.0})
         raise KeyboardInterrupt  # killed in its next stage
     monkeypatch.setattr(lb, "_run_job", fake_job)
+    import functools
+    import time
     with pytest.raises(KeyboardInterrupt):
-        lb.run_grid(cfg)
+        lb.run_grid(cfg, functools.partial(lb.save_partial, cfg, time.time()))
     assert calls == [1, 2] and not (out / "run_timings.json").exists()
     part = json.loads((out / lb.PARTIAL_TIMINGS).read_text())
     assert part["interrupted"] == "pointmass-ring/seed2"
