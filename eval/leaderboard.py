@@ -732,13 +732,14 @@ def save_partial(cfg: LeaderboardConfig, t_run: float, timings: dict, label: str
     cur = {**stages, "evaluated": 0, "total": round(sum(stages.values()), 1)}
     run = _timing_run({**timings, label: cur}, time.time() - t_run, cfg)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    atomic_write_json(Path(cfg.out) / PARTIAL_TIMINGS, {**run, "interrupted": label})
+    atomic_write_json(Path(cfg.out) / PARTIAL_TIMINGS, {**run, "interrupted": label, "started": round(t_run, 3)})
 
 
 def fold_partial(out: Path) -> bool:
     """Fold a `run_timings.partial.json` left by a killed --run into `out/run_timings.json` as one run
     marked `interrupted` (the job it was in); returns whether there was one. An unreadable one is an
-    error naming it."""
+    error naming it. A run whose start time (`started`) run_timings.json already holds is not added again:
+    a kill between the append and the removal of the partial file folds it once."""
     part = Path(out) / PARTIAL_TIMINGS
     if not part.exists():
         return False
@@ -748,9 +749,20 @@ def fold_partial(out: Path) -> bool:
             raise ValueError("no 'jobs'")
     except (OSError, ValueError, AttributeError) as e:
         raise SystemExit(f"error: {part}: not a readable partial timing file ({e}); move it away to go on")
-    _append_run(Path(out) / "run_timings.json", run)
+    if not _already_folded(Path(out) / "run_timings.json", run):
+        _append_run(Path(out) / "run_timings.json", run)
     part.unlink()
     return True
+
+
+def _already_folded(path: Path, run: dict) -> bool:
+    if run.get("started") is None or not path.exists():
+        return False
+    try:
+        runs = json.loads(path.read_text()).get("runs") or []
+    except (OSError, ValueError, AttributeError):
+        return False  # _append_run names the unreadable file
+    return any(r.get("interrupted") and r.get("started") == run["started"] for r in runs)
 
 
 def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:

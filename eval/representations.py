@@ -72,9 +72,10 @@ def _hash_aliases() -> dict[str, str]:
 def row_config_hash(rep: dict | None) -> str | None:
     """The config hash a result record's representation identity pools under: a graph run's hash taken
     before the budget rule entered it as the rule reads as today's hash of the same setting."""
-    h = (rep or {}).get("config_hash")
-    if h is None or not str((rep or {}).get("source", "")).startswith("builtin (graph run"):
-        return h
+    rep = rep or {}
+    h = rep.get("config_hash")
+    if h is None or rep.get("name") not in _GRAPH_RUN_FILES or not str(rep.get("source", "")).startswith("builtin"):
+        return h  # not one of the built-in graph runs (an outside method may not take their names' aliases)
     return _hash_aliases().get(h, h)
 
 

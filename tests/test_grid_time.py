@@ -350,7 +350,11 @@ def test_a_grid_killed_midway_keeps_the_stages_it_finished_and_the_resumed_run_a
     assert part["interrupted"] == "pointmass-ring/seed2"
     assert part["jobs"]["pointmass-ring/seed1"]["total"] == 500.0
     assert part["jobs"]["pointmass-ring/seed2"] == {"collect": 6.0, "train": 310.0, "evaluated": 0, "total": 316.0}
+    saved = (out / lb.PARTIAL_TIMINGS).read_text()
     assert lb.fold_partial(out) and not (out / lb.PARTIAL_TIMINGS).exists() and not lb.fold_partial(out)
+    (out / lb.PARTIAL_TIMINGS).write_text(saved)  # as if killed between the append and the removal
+    assert lb.fold_partial(out) and not (out / lb.PARTIAL_TIMINGS).exists()
+    assert len(json.loads((out / "run_timings.json").read_text())["runs"]) == 1  # folded once
     # the resumed run: seed 1 reused everything, seed 2 trained a baseline and evaluated
     lb.record_timings(out / "run_timings.json", {"pointmass-ring/seed1": {"evaluated": 0, "total": 3.0},
                                                  "pointmass-ring/seed2": {"rep:crl": 100.0, "evaluated": 1,

@@ -302,9 +302,12 @@ def test_the_hash_aliases_reproduce_both_hashes_and_pool_the_seeds_of_a_setting(
     for key, r in runs.items():
         assert r["updates"] == budget_updates(r["n_nodes"], r["hop_range_p99"]), key
     src = "builtin (graph run: plan2vec.train)"
-    seed2, seeds01 = ({"config_hash": h, "source": src} for h in ("9f2de090cc22", "3278b2500d48"))
+    seed2, seeds01 = ({"name": "plan2vec", "config_hash": h, "source": src} for h in ("9f2de090cc22", "3278b2500d48"))
     assert row_config_hash(seed2) == row_config_hash(seeds01) != "3278b2500d48"
-    assert row_config_hash({"config_hash": "9f2de090cc22", "source": "builtin"}) == "9f2de090cc22"
+    # only the built-in graph runs read the aliases: not another built-in, not an outside method of that name
+    assert row_config_hash({"name": "vae", "config_hash": "9f2de090cc22", "source": "builtin"}) == "9f2de090cc22"
+    assert row_config_hash({"name": "plan2vec", "config_hash": "9f2de090cc22",
+                            "source": "examples/mine.py:Mine"}) == "9f2de090cc22"
 
 
 def test_content_digest_reads_contents_falls_back_to_bytes_and_sees_a_replaced_file(tmp_path):
