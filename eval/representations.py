@@ -56,8 +56,21 @@ def semantic_hash(sem: dict) -> str:
 
 # records written before a rule-set budget entered the hash as the rule carry the hash with the number the
 # rule gave; each is mapped to today's hash of its setting (the file holds, per old hash, the semantic
-# config that reproduces it: tests/test_registry.py checks both hashes)
+# config that reproduces it, as one shared base and the entry's differences: tests/test_registry.py checks
+# both hashes)
 HASH_ALIASES_FILE = Path(__file__).with_name("graph_run_hash_aliases.json")
+
+
+def alias_semantic_config(base: dict, entry: dict) -> dict:
+    """An alias entry's semantic config: `base` with each dotted path of the entry's `differs` set."""
+    sem = json.loads(json.dumps(base))
+    for path, value in entry.get("differs", {}).items():
+        *parents, leaf = path.split(".")
+        node = sem
+        for k in parents:
+            node = node[k]
+        node[leaf] = value
+    return sem
 
 
 @functools.lru_cache(maxsize=1)

@@ -289,15 +289,17 @@ def test_the_hash_aliases_reproduce_both_hashes_and_pool_the_seeds_of_a_setting(
     import json
     from pathlib import Path
 
-    from eval.representations import (HASH_ALIASES_FILE, graph_run_semantic_config, row_config_hash,
-                                      semantic_hash)
+    from eval.representations import (HASH_ALIASES_FILE, alias_semantic_config, graph_run_semantic_config,
+                                      row_config_hash, semantic_hash)
     from plan2vec.train import budget_updates
-    entries = json.loads(HASH_ALIASES_FILE.read_text())["aliases"]
+    saved = json.loads(HASH_ALIASES_FILE.read_text())
+    entries = saved["aliases"]
     assert len(entries) >= 10
     for e in entries:
-        assert semantic_hash(e["semantic_config"]) == e["old"]
-        assert semantic_hash(graph_run_semantic_config(e["semantic_config"], {"given": None})) == e["new"]
-        assert e["semantic_config"]["vi"]["updates"] == e["updates"]
+        sem = alias_semantic_config(saved["base"], e)
+        assert semantic_hash(sem) == e["old"]
+        assert semantic_hash(graph_run_semantic_config(sem, {"given": None})) == e["new"]
+        assert sem["vi"]["updates"] == e["updates"]
     runs = json.loads((Path(__file__).parents[1] / "leaderboard/records/graph_runs.json").read_text())
     for key, r in runs.items():
         assert r["updates"] == budget_updates(r["n_nodes"], r["hop_range_p99"]), key
