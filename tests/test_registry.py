@@ -350,3 +350,15 @@ def test_the_probe_bench_refuses_a_folder_that_is_no_trained_representation(tiny
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="empty: no representation.json"):
         bench.main(bench.Args(data=tiny[1], folders=[tmp_path / "empty"], out=tmp_path / "out"))
+
+
+def test_an_unreadable_hash_alias_file_is_an_error_naming_it(tmp_path, monkeypatch):
+    import eval.representations as R
+    bad = tmp_path / "graph_run_hash_aliases.json"
+    for text in ("{not json", '{"aliases": [{"old": "a"}]}'):
+        bad.write_text(text)
+        monkeypatch.setattr(R, "HASH_ALIASES_FILE", bad)
+        R._hash_aliases.cache_clear()
+        with pytest.raises(R.RepresentationError, match="graph_run_hash_aliases.json: unreadable"):
+            R.row_config_hash({"name": "plan2vec", "config_hash": "9f2de090cc22", "source": "builtin (graph run)"})
+    R._hash_aliases.cache_clear()
