@@ -749,20 +749,9 @@ def fold_partial(out: Path) -> bool:
             raise ValueError("no 'jobs'")
     except (OSError, ValueError, AttributeError) as e:
         raise SystemExit(f"error: {part}: not a readable partial timing file ({e}); move it away to go on")
-    if not _already_folded(Path(out) / "run_timings.json", run):
-        _append_run(Path(out) / "run_timings.json", run)
+    _append_run(Path(out) / "run_timings.json", run)
     part.unlink()
     return True
-
-
-def _already_folded(path: Path, run: dict) -> bool:
-    if run.get("started") is None or not path.exists():
-        return False
-    try:
-        runs = json.loads(path.read_text()).get("runs") or []
-    except (OSError, ValueError, AttributeError):
-        return False  # _append_run names the unreadable file
-    return any(r.get("interrupted") and r.get("started") == run["started"] for r in runs)
 
 
 def record_timings(path: Path, timings: dict, seconds: float, cfg: LeaderboardConfig) -> dict:
@@ -784,7 +773,9 @@ def _append_run(path: Path, run: dict) -> dict:
             raise SystemExit(f"error: {path}: not a readable timing file ({e}); move it away to start a new one")
         runs = old.get("runs") or [{k: old[k] for k in ("total_s", "jobs", "config", "cpu_count", "code_version")
                                     if k in old}]
-    runs.append(run)
+    if not (run.get("interrupted") and run.get("started") is not None
+            and any(r.get("interrupted") and r.get("started") == run["started"] for r in runs)):
+        runs.append(run)  # an interrupted run already folded (a kill before its partial file went) is not added again
     jobs = {}
     for r in runs:
         jobs.update(r.get("jobs", {}))

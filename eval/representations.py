@@ -12,6 +12,7 @@ into every result record, so a retrained representation never reuses old results
 """
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import json
@@ -63,7 +64,7 @@ HASH_ALIASES_FILE = Path(__file__).with_name("graph_run_hash_aliases.json")
 
 def alias_semantic_config(base: dict, entry: dict) -> dict:
     """An alias entry's semantic config: `base` with each dotted path of the entry's `differs` set."""
-    sem = json.loads(json.dumps(base))
+    sem = copy.deepcopy(base)
     for path, value in entry.get("differs", {}).items():
         *parents, leaf = path.split(".")
         node = sem
